@@ -1,0 +1,226 @@
+"""HDF5 shard files: atomic writing, canonical content hashing, version-checked reading.
+
+A shard holds many items of one stage under `/<group>/<item_key>/`. An item is a mapping
+`{"datasets": {name: ndarray}, "attrs": {name: value}}`; a dataset name may contain "/" to nest
+groups (`convex_parts/vertices`). Files are written under a temporary name, flushed, closed and
+renamed, so a file under its final name is complete (DESIGN.md §4.2).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from datagen.errors import ShardError
+
+Item = dict[str, dict[str, Any]]
+
+TMP_SUFFIX = ".tmp"
+# Below this many elements an array is stored contiguous: chunking tiny arrays costs more than it saves.
+_CHUNK_MIN_ELEMENTS = 4096
+
+
+def _attr_value(value: Any) -> Any:
+    """Normalise an attribute to a type h5py stores and reads back unchanged."""
+    if isinstance(value, (dict, list, tuple)) and not _is_numeric_sequence(value):
+        return json.dumps(value, sort_keys=True)
+    if isinstance(value, (list, tuple)):
+        return np.asarray(value, dtype=np.float64)
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+def _is_numeric_sequence(value: Any) -> bool:
+    return isinstance(value, (list, tuple)) and len(value) > 0 and all(
+        isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) for v in value
+    )
+
+
+def _write_dataset(group: h5py.Group, name: str, array: np.ndarray, compression: str) -> None:
+    array = np.asarray(array)
+    kwargs: dict[str, Any] = {"track_times": False}
+    if array.size >= _CHUNK_MIN_ELEMENTS and array.ndim > 0:
+        kwargs.update(chunks=True, compression=compression, shuffle=True)
+        if compression == "gzip":
+            kwargs["compression_opts"] = 4
+    group.create_dataset(name, data=array, **kwargs)
+
+
+def write_shard(
+    path: Path,
+    *,
+    group: str,
+    items: Mapping[str, Item],
+    attrs: Mapping[str, Any],
+    compression: str = "gzip",
+) -> Path:
+    """Write `items` into the shard `path` atomically; return the path.
+
+    `attrs` are the root attributes (schema, schema_version, stage, ...). Item keys are written in
+    sorted order so the file layout does not depend on the order work finished in.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + f"{TMP_SUFFIX}-{os.getpid()}")
+    try:
+        with h5py.File(tmp, "w", track_order=False, libver=("earliest", "v110")) as f:
+            for key, value in sorted(attrs.items()):
+                f.attrs[key] = _attr_value(value)
+            root = f.create_group(group, track_order=False)
+            for key in sorted(items):
+                item = items[key]
+                g = root.create_group(key, track_order=False)
+                for name, value in sorted(item.get("attrs", {}).items()):
+                    g.attrs[name] = _attr_value(value)
+                for name, array in sorted(item.get("datasets", {}).items()):
+                    _write_dataset(g, name, array, compression)
+            f.flush()
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return path
+
+
+def _hash_attrs(h: Any, obj: h5py.HLObject) -> None:
+    for key in sorted(obj.attrs):
+        value = obj.attrs[key]
+        h.update(b"A" + key.encode())
+        if isinstance(value, np.ndarray):
+            h.update(str(value.dtype).encode() + str(value.shape).encode() + value.tobytes())
+        else:
+            h.update(repr(value).encode())
+
+
+def content_hash(path: Path) -> str:
+    """sha256 over every group, dataset (name, dtype, shape, bytes) and attribute, in sorted order.
+
+    Unlike the file's sha256 it ignores HDF5's internal layout, so equal content gives an equal hash
+    even where the library lays bytes out differently.
+    """
+    h = hashlib.sha256()
+    try:
+        with h5py.File(path, "r") as f:
+            _hash_attrs(h, f)
+
+            def visit(name: str, obj: h5py.HLObject) -> None:
+                h.update(b"N" + name.encode())
+                if isinstance(obj, h5py.Dataset):
+                    data = obj[()]
+                    h.update(str(obj.dtype).encode() + str(obj.shape).encode())
+                    h.update(np.ascontiguousarray(data).tobytes())
+                _hash_attrs(h, obj)
+
+            _visit_sorted(f, visit)
+    except (OSError, KeyError, RuntimeError) as exc:
+        raise ShardError(f"{path}: cannot read shard ({exc})") from exc
+    return h.hexdigest()
+
+
+def _visit_sorted(group: h5py.Group, fn: Any, prefix: str = "") -> None:
+    for name in sorted(group):
+        obj = group[name]
+        full = f"{prefix}{name}"
+        fn(full, obj)
+        if isinstance(obj, h5py.Group):
+            _visit_sorted(obj, fn, full + "/")
+
+
+def file_sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _decode(value: Any) -> Any:
+    if isinstance(value, bytes):
+        return value.decode()
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
+
+
+class ShardReader:
+    """Read one shard, refusing files of another schema or version.
+
+    >>> with ShardReader(path, "datagen.objects", 1) as shard:
+    ...     for key in shard.keys(): item = shard[key]
+    """
+
+    def __init__(self, path: Path, schema: str, version: int):
+        self.path = Path(path)
+        try:
+            self._file = h5py.File(self.path, "r")
+        except OSError as exc:
+            raise ShardError(f"{self.path}: not a readable HDF5 shard ({exc})") from exc
+        found = _decode(self._file.attrs.get("schema", ""))
+        found_version = _decode(self._file.attrs.get("schema_version", -1))
+        if found != schema:
+            self._file.close()
+            raise ShardError(f"{self.path}: schema is {found!r}, expected {schema!r}")
+        if int(found_version) != int(version):
+            self._file.close()
+            raise ShardError(
+                f"{self.path}: {schema} version {found_version} is not supported by this reader "
+                f"(it reads version {version}); regenerate the shard or use a matching datagen"
+            )
+        self.group_name = _group_of(self._file)
+
+    @property
+    def attrs(self) -> dict[str, Any]:
+        return {k: _decode(v) for k, v in self._file.attrs.items()}
+
+    def keys(self) -> list[str]:
+        return sorted(self._file[self.group_name])
+
+    def __getitem__(self, key: str) -> Item:
+        g = self._file[self.group_name][key]
+        datasets: dict[str, np.ndarray] = {}
+
+        def collect(name: str, obj: h5py.HLObject) -> None:
+            if isinstance(obj, h5py.Dataset):
+                datasets[name] = obj[()]
+
+        g.visititems(collect)
+        return {"datasets": datasets, "attrs": {k: _decode(v) for k, v in g.attrs.items()}}
+
+    def __iter__(self) -> Iterator[tuple[str, Item]]:
+        for key in self.keys():
+            yield key, self[key]
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> ShardReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _group_of(f: h5py.File) -> str:
+    groups = [name for name in f if isinstance(f[name], h5py.Group)]
+    if len(groups) != 1:
+        raise ShardError(f"{f.filename}: expected one top-level item group, found {groups}")
+    return groups[0]
+
+
+def remove_temporaries(directory: Path) -> list[Path]:
+    """Delete leftovers of interrupted writes (`*.tmp-<pid>`) under `directory`."""
+    removed = []
+    for tmp in Path(directory).rglob(f"*{TMP_SUFFIX}-*"):
+        tmp.unlink(missing_ok=True)
+        removed.append(tmp)
+    return removed

@@ -1,0 +1,192 @@
+"""Check manifests and shard files against the JSON layouts in this folder.
+
+Layouts are data: `manifest.v1.json` lists every manifest key with its type and default;
+`<kind>.v<N>.json` lists the groups, datasets (dtype, symbolic shape, units, frame) and attributes
+of one shard kind. This module is the only code that interprets them.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from datagen.errors import ManifestError
+
+HERE = Path(__file__).resolve().parent
+
+
+@cache
+def load_layout(name: str, version: int) -> dict[str, Any]:
+    """The layout `name` (e.g. 'manifest', 'objects') of `version`, as parsed JSON."""
+    path = HERE / f"{name}.v{version}.json"
+    if not path.exists():
+        raise FileNotFoundError(f"no layout {name!r} version {version} ({path})")
+    return json.loads(path.read_text())
+
+
+def shard_layout(schema: str, version: int) -> dict[str, Any]:
+    """Layout of a shard kind given its `schema` attribute, e.g. 'datagen.objects'."""
+    return load_layout(schema.removeprefix("datagen."), version)
+
+
+# ---------------------------------------------------------------- manifests
+
+_SCALARS = {"str": str, "int": int, "float": (int, float), "bool": bool}
+
+
+def _type_ok(value: Any, kind: str) -> bool:
+    if kind.startswith("list["):
+        inner = kind[5:-1]
+        return isinstance(value, list) and all(_type_ok(v, inner) for v in value)
+    if isinstance(value, bool) and kind != "bool":
+        return False  # TOML booleans are not numbers here
+    return isinstance(value, _SCALARS[kind])
+
+
+def _coerce(value: Any, kind: str) -> Any:
+    if kind == "float":
+        return float(value)
+    if kind == "list[float]":
+        return [float(v) for v in value]
+    return value
+
+
+def resolve_manifest(data: dict[str, Any], *, source: str, base_dir: Path) -> dict[str, Any]:
+    """Validate a parsed manifest and return it with every default filled in.
+
+    Raises ManifestError naming `source`, the dotted key and what was expected. Keys marked
+    `"path": true` are resolved to absolute paths against `base_dir` (the manifest's folder).
+    """
+    layout = load_layout("manifest", 1)
+    return _resolve_table(data, layout["fields"], "", source, base_dir)
+
+
+def _resolve_table(
+    data: Any, fields: dict[str, Any], prefix: str, source: str, base_dir: Path
+) -> dict[str, Any]:
+    where = prefix.rstrip(".") or "top level"
+    if not isinstance(data, dict):
+        raise ManifestError(f"{source}: '{where}' must be a table, got {type(data).__name__}")
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ManifestError(
+            f"{source}: unknown key '{prefix}{unknown[0]}' (expected one of: {', '.join(sorted(fields))})"
+        )
+    out: dict[str, Any] = {}
+    for name, spec in fields.items():
+        key = prefix + name
+        kind = spec["type"]
+        if name not in data:
+            if spec.get("required"):
+                raise ManifestError(f"{source}: missing required key '{key}' ({spec['description']})")
+            if kind == "table":
+                out[name] = _resolve_table({}, spec["fields"], key + ".", source, base_dir)
+            else:
+                out[name] = json.loads(json.dumps(spec.get("default")))
+            continue
+        value = data[name]
+        if kind == "table":
+            out[name] = _resolve_table(value, spec["fields"], key + ".", source, base_dir)
+        elif kind == "array":
+            if not isinstance(value, list):
+                raise ManifestError(f"{source}: '{key}' must be an array of tables, got {type(value).__name__}")
+            item_fields = spec["items"]["fields"]
+            out[name] = [
+                _resolve_table(v, item_fields, f"{key}[{i}].", source, base_dir) for i, v in enumerate(value)
+            ]
+        else:
+            out[name] = _resolve_scalar(value, spec, key, source, base_dir)
+    return out
+
+
+def _resolve_scalar(value: Any, spec: dict[str, Any], key: str, source: str, base_dir: Path) -> Any:
+    kind = spec["type"]
+    if not _type_ok(value, kind):
+        raise ManifestError(
+            f"{source}: '{key}' must be {kind}, got {type(value).__name__} {value!r}"
+        )
+    value = _coerce(value, kind)
+    values = value if isinstance(value, list) else [value]
+    for v in values:
+        if "choices" in spec and v not in spec["choices"]:
+            raise ManifestError(f"{source}: '{key}' = {v!r} is not one of {spec['choices']}")
+        if "min" in spec and (v < spec["min"] or (spec.get("exclusive_min") and v == spec["min"])):
+            raise ManifestError(f"{source}: '{key}' = {v!r} is below its minimum {spec['min']}")
+        if "max" in spec and v > spec["max"]:
+            raise ManifestError(f"{source}: '{key}' = {v!r} is above its maximum {spec['max']}")
+    if spec.get("path") and value:
+        value = str((base_dir / value).resolve())
+    return value
+
+
+# ---------------------------------------------------------------- shards
+
+_DIM = re.compile(r"^[A-Za-z_][A-Za-z0-9_+]*$")
+
+
+def validate_shard(path: Path) -> list[str]:
+    """Problems found checking the shard `path` against its layout; [] when it conforms."""
+    path = Path(path)
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        return [f"{path}: not a readable HDF5 file ({exc})"]
+    with f:
+        schema = f.attrs.get("schema")
+        version = f.attrs.get("schema_version")
+        if schema is None or version is None:
+            return [f"{path}: missing root attribute 'schema' or 'schema_version'"]
+        schema = schema.decode() if isinstance(schema, bytes) else str(schema)
+        try:
+            layout = shard_layout(schema, int(version))
+        except FileNotFoundError:
+            return [f"{path}: unknown schema {schema!r} version {version}"]
+        problems = [
+            f"{path}: missing root attribute '{name}'" for name in layout["root_attrs"] if name not in f.attrs
+        ]
+        group = layout["group"]
+        if group not in f:
+            return problems + [f"{path}: missing group '/{group}'"]
+        try:
+            for key in f[group]:
+                problems += _validate_item(f[group][key], layout["item"], f"{path}:/{group}/{key}")
+        except (OSError, RuntimeError, KeyError) as exc:
+            problems.append(f"{path}: unreadable data ({exc})")
+        return problems
+
+
+def _validate_item(g: h5py.Group, spec: dict[str, Any], where: str) -> list[str]:
+    problems = []
+    dims: dict[str, int] = {}
+    for name, ds_spec in spec["datasets"].items():
+        if name not in g:
+            if not ds_spec.get("optional"):
+                problems.append(f"{where}: missing dataset '{name}'")
+            continue
+        ds = g[name]
+        if not isinstance(ds, h5py.Dataset):
+            problems.append(f"{where}: '{name}' is not a dataset")
+            continue
+        if np.dtype(ds.dtype) != np.dtype(ds_spec["dtype"]):
+            problems.append(f"{where}/{name}: dtype {ds.dtype}, layout says {ds_spec['dtype']}")
+        shape = ds_spec["shape"]
+        if len(ds.shape) != len(shape):
+            problems.append(f"{where}/{name}: rank {len(ds.shape)} (shape {ds.shape}), layout says {shape}")
+            continue
+        for size, sym in zip(ds.shape, shape, strict=True):
+            if isinstance(sym, int):
+                if size != sym:
+                    problems.append(f"{where}/{name}: shape {ds.shape}, layout says {shape}")
+            elif _DIM.match(sym) and "+" not in sym:
+                if dims.setdefault(sym, size) != size:
+                    problems.append(f"{where}/{name}: dimension {sym} = {size}, elsewhere {dims[sym]}")
+    for name in spec["attrs"]:
+        if name not in g.attrs:
+            problems.append(f"{where}: missing attribute '{name}'")
+    return problems
