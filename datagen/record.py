@@ -22,7 +22,18 @@ RECORD_NAME = "dataset.json"
 RECORD_FORMAT = "datagen.record"
 RECORD_VERSION = 1
 # Libraries whose versions can change a dataset's content.
-_TRACKED = ["numpy", "h5py", "trimesh", "embreex", "python-fcl", "pybullet", "mujoco", "open3d", "scipy", "joblib"]
+_TRACKED = [
+    "numpy",
+    "h5py",
+    "trimesh",
+    "embreex",
+    "python-fcl",
+    "pybullet",
+    "mujoco",
+    "open3d",
+    "scipy",
+    "joblib",
+]
 
 
 def package_versions() -> dict[str, str]:
@@ -44,7 +55,9 @@ def code_version() -> str:
         ).stdout.strip()
         dirty = subprocess.run(
             ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True, text=True, check=True,
+            capture_output=True,
+            text=True,
+            check=True,
         ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return f"datagen=={datagen.__version__}"

@@ -192,22 +192,26 @@ def _run_stage(
         missing = _unfinished_shards(get_stage(dep), planned[dep], record)
         if missing:
             raise ManifestError(
-                f"stage {stage.name!r} reads {dep!r}, which has {len(missing)} unfinished shard(s); run {dep!r} first"
+                f"stage {stage.name!r} reads {dep!r}, which has {len(missing)} unfinished shard(s); "
+                f"run {dep!r} first"
             )
     groups = shard_groups(items, stage.params(record.manifest)["shard_size"])
     pending = set(_unfinished_shards(stage, items, record))
     if retry_failed:
         pending |= {f["shard"] for f in record.stage_failed(stage.name)}
     pending = sorted(pending)
-    locations = {
-        dep: {k: s["path"] for k, s in record.item_locations(dep).items()} for dep in stage.inputs
+    locations = {dep: {k: s["path"] for k, s in record.item_locations(dep).items()} for dep in stage.inputs}
+    hashes = {
+        dep: {k: s["content_hash"] for k, s in record.item_locations(dep).items()} for dep in stage.inputs
     }
-    hashes = {dep: {k: s["content_hash"] for k, s in record.item_locations(dep).items()} for dep in stage.inputs}
     tasks = []
     for index in pending:
         group = groups[index]
         input_hashes = {hashes[dep][w.key] for dep in stage.inputs for w in group if w.key in hashes[dep]}
-        needed = {dep: {w.key: locations[dep][w.key] for w in group if w.key in locations[dep]} for dep in stage.inputs}
+        needed = {
+            dep: {w.key: locations[dep][w.key] for w in group if w.key in locations[dep]}
+            for dep in stage.inputs
+        }
         tasks.append(
             ShardTask(
                 stage=stage.name,
@@ -222,7 +226,9 @@ def _run_stage(
     skipped = len(items) - sum(len(groups[i]) for i in pending)
     started = time.perf_counter()
     n_ok = n_failed = 0
-    bar = tqdm(total=len(items), initial=skipped, desc=stage.name, unit="item", disable=not progress, leave=True)
+    bar = tqdm(
+        total=len(items), initial=skipped, desc=stage.name, unit="item", disable=not progress, leave=True
+    )
     try:
         if tasks:
             results = joblib.Parallel(n_jobs=jobs, return_as="generator_unordered")(

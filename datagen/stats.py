@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections import Counter, defaultdict
+from collections import Counter
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -44,7 +44,9 @@ def objects_stats(record: Record) -> list[str]:
         vertices.append(len(item["datasets"]["vertices"]))
     failed = Counter(f["key"].split(".", 1)[0] for f in record.stage_failed("objects"))
     lines = [f"objects: {sum(per_set.values())} ok, {sum(failed.values())} failed"]
-    lines += [f"  set {name:20s} {n:6d} ok {failed.get(name, 0):6d} failed" for name, n in sorted(per_set.items())]
+    lines += [
+        f"  set {name:20s} {n:6d} ok {failed.get(name, 0):6d} failed" for name, n in sorted(per_set.items())
+    ]
     lines += [f"  family {name:17s} {n:6d}" for name, n in sorted(per_family.items())]
     if extents:
         ext = np.array(extents)
@@ -54,7 +56,8 @@ def objects_stats(record: Record) -> list[str]:
         lines.append("  middle extent (the span a gripper closes over):")
         lines += histogram(ext[:, 1], np.linspace(0, max(0.25, ext[:, 1].max()), 11), "mm", 1000)
         lines.append(
-            f"  mass g: min {min(masses) * 1000:.1f}  median {np.median(masses) * 1000:.1f}  max {max(masses) * 1000:.1f}"
+            f"  mass g: min {min(masses) * 1000:.1f}  median {np.median(masses) * 1000:.1f}  "
+            f"max {max(masses) * 1000:.1f}"
         )
         lines.append(f"  analysis-mesh vertices: median {int(np.median(vertices))}  max {max(vertices)}")
     return lines

@@ -95,7 +95,9 @@ def _resolve_table(
             out[name] = _resolve_table(value, spec["fields"], key + ".", source, base_dir)
         elif kind == "array":
             if not isinstance(value, list):
-                raise ManifestError(f"{source}: '{key}' must be an array of tables, got {type(value).__name__}")
+                raise ManifestError(
+                    f"{source}: '{key}' must be an array of tables, got {type(value).__name__}"
+                )
             item_fields = spec["items"]["fields"]
             out[name] = [
                 _resolve_table(v, item_fields, f"{key}[{i}].", source, base_dir) for i, v in enumerate(value)
@@ -108,9 +110,7 @@ def _resolve_table(
 def _resolve_scalar(value: Any, spec: dict[str, Any], key: str, source: str, base_dir: Path) -> Any:
     kind = spec["type"]
     if not _type_ok(value, kind):
-        raise ManifestError(
-            f"{source}: '{key}' must be {kind}, got {type(value).__name__} {value!r}"
-        )
+        raise ManifestError(f"{source}: '{key}' must be {kind}, got {type(value).__name__} {value!r}")
     value = _coerce(value, kind)
     values = value if isinstance(value, list) else [value]
     for v in values:
@@ -183,9 +183,8 @@ def _validate_item(g: h5py.Group, spec: dict[str, Any], where: str) -> list[str]
             if isinstance(sym, int):
                 if size != sym:
                     problems.append(f"{where}/{name}: shape {ds.shape}, layout says {shape}")
-            elif _DIM.match(sym) and "+" not in sym:
-                if dims.setdefault(sym, size) != size:
-                    problems.append(f"{where}/{name}: dimension {sym} = {size}, elsewhere {dims[sym]}")
+            elif _DIM.match(sym) and "+" not in sym and dims.setdefault(sym, size) != size:
+                problems.append(f"{where}/{name}: dimension {sym} = {size}, elsewhere {dims[sym]}")
     for name in spec["attrs"]:
         if name not in g.attrs:
             problems.append(f"{where}: missing attribute '{name}'")

@@ -52,7 +52,10 @@ def test_int_where_float_expected_is_accepted_as_float(tmp_path):
         (('families = ["cube"]', 'families = ["cube"]\nlimt = 2'), r"unknown key 'objects.sets\[0\].limt'"),
         (("seed = 5", 'seed = "five"'), "'dataset.seed' must be int, got str"),
         (("shard_size = 4", "shard_size = true"), "'objects.shard_size' must be int, got bool"),
-        (('builtin = "primitives"', 'builtin = "kitchen"'), "'objects.sets\\[0\\].builtin' = 'kitchen' is not one of"),
+        (
+            ('builtin = "primitives"', 'builtin = "kitchen"'),
+            "'objects.sets\\[0\\].builtin' = 'kitchen' is not one of",
+        ),
         (("shard_size = 4", "shard_size = 0"), "'objects.shard_size' = 0 is below its minimum 1"),
         (('name = "t"\n', ""), "missing required key 'dataset.name'"),
     ],
@@ -79,7 +82,7 @@ def test_folder_is_resolved_against_the_manifest(tmp_path):
 
 def test_hash_is_canonical_and_sensitive(tmp_path):
     a = load_manifest(_write(tmp_path, GOOD))
-    b = load_manifest(_write(tmp_path, GOOD.replace("seed = 5", "seed = 5\nversion = \"1\"")))
+    b = load_manifest(_write(tmp_path, GOOD.replace("seed = 5", 'seed = 5\nversion = "1"')))
     c = load_manifest(_write(tmp_path, GOOD.replace("seed = 5", "seed = 6")))
     assert manifest_hash(a) == manifest_hash(b) != manifest_hash(c)
 

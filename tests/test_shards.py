@@ -5,9 +5,9 @@ from __future__ import annotations
 import h5py
 import numpy as np
 import pytest
+from datagen.schemas import validate_shard
 
 from datagen.errors import ShardError
-from datagen.schemas import validate_shard
 from datagen.shards import ShardReader, content_hash, file_sha256, write_shard
 
 ATTRS = {
@@ -32,9 +32,19 @@ def _item(rng: np.random.Generator, n: int) -> dict:
             "convex_parts/offsets": np.zeros(1, np.int64),
         },
         "attrs": {
-            "set": "s", "source": "generated:cube", "source_sha256": "x", "scale": 1.0, "mass": 0.1,
-            "density": 150.0, "friction": 1.0, "volume": 1e-4, "center_mass": [0.0, 0.0, 0.0],
-            "extents": [0.1, 0.2, 0.3], "primitive": {"type": "box", "size": [0.1, 0.2, 0.3]}, "family": "box",
+            "set": "s",
+            "source": "generated:cube",
+            "source_sha256": "x",
+            "scale": 1.0,
+            "mass": 0.1,
+            "density": 150.0,
+            "friction": 1.0,
+            "volume": 1e-4,
+            "center_mass": [0.0, 0.0, 0.0],
+            "extents": [0.1, 0.2, 0.3],
+            "axis_scale": [1.0, 1.0, 1.0],
+            "primitive": {"type": "box", "size": [0.1, 0.2, 0.3]},
+            "family": "box",
         },
     }
 
@@ -97,7 +107,12 @@ def test_reader_refuses_other_version_naming_file_and_versions(tmp_path, items):
     with pytest.raises(ShardError) as err:
         ShardReader(path, "datagen.objects", 1)
     message = str(err.value)
-    assert str(path) in message and "datagen.objects" in message and "version 2" in message and "version 1" in message
+    assert (
+        str(path) in message
+        and "datagen.objects" in message
+        and "version 2" in message
+        and "version 1" in message
+    )
 
 
 def test_reader_refuses_other_schema_and_non_hdf5(tmp_path, items):
