@@ -161,10 +161,11 @@ def run(
     unknown = [s for s in wanted if s not in manifest["dataset"]["stages"]]
     if unknown:
         raise ManifestError(f"stage(s) {unknown} are not in this manifest's dataset.stages")
+    # Plan first: a bad object set is refused before the dataset directory is touched.
+    planned = plan_stages(manifest, [get_stage(s) for s in manifest["dataset"]["stages"]])
+    ordered = [get_stage(s) for s in manifest["dataset"]["stages"] if s in wanted]
     record = Record.open(out, manifest)
     remove_temporaries(out)
-    ordered = [get_stage(s) for s in manifest["dataset"]["stages"] if s in wanted]
-    planned = plan_stages(manifest, [get_stage(s) for s in manifest["dataset"]["stages"]])
     with _backend(backend, scheduler):
         for stage in ordered:
             _run_stage(stage, planned, record, jobs, retry_failed, progress)

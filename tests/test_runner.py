@@ -188,3 +188,15 @@ def test_cli_rejects_bad_manifest_before_work(tmp_path):
     assert result.returncode == 2
     assert "unknown key 'bogus'" in result.stderr and str(path) in result.stderr
     assert not (tmp_path / "d").exists()
+
+
+def test_folder_without_meshes_is_refused_before_work(tmp_path):
+    (tmp_path / "meshes").mkdir()
+    (tmp_path / "meshes" / "readme.txt").write_text("no meshes here")
+    text = write_manifest(tmp_path).read_text().replace("[analyze]", FOLDER_SET + "\n[analyze]")
+    (tmp_path / "manifest.toml").write_text(text)
+    cmd = [*DATAGEN, "run", str(tmp_path / "manifest.toml"), "--out", str(tmp_path / "d")]
+    result = subprocess.run(cmd, capture_output=True, text=True)
+    assert result.returncode == 2
+    assert str(tmp_path / "meshes") in result.stderr
+    assert not (tmp_path / "d").exists()
