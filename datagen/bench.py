@@ -52,7 +52,13 @@ def bench_analyze() -> str:
     return format_benchmark(run_benchmark())
 
 
-BENCHES = {"objects": bench_objects, "analyze": bench_analyze}
+def bench_validate() -> str:
+    from datagen.bench_validate import format_benchmark, run_benchmark
+
+    return format_benchmark(run_benchmark())
+
+
+BENCHES = {"objects": bench_objects, "analyze": bench_analyze, "validate": bench_validate}
 
 
 def run_bench(stage: str) -> str:

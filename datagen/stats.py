@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections import Counter
+from collections import Counter, defaultdict
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -63,7 +63,90 @@ def objects_stats(record: Record) -> list[str]:
     return lines
 
 
-STATS: dict[str, Callable[[Record], list[str]]] = {"objects": objects_stats}
+def _groups(record: Record) -> dict[str, tuple[str, str]]:
+    """Object key → (set, family or '(mesh)')."""
+    return {
+        key: (item["attrs"]["set"], item["attrs"]["family"] or "(mesh)")
+        for key, item in iter_items(record, "objects")
+    }
+
+
+def _rate(hits: int, total: int) -> str:
+    return f"{hits / total:6.1%}" if total else "     -"
+
+
+def analyze_stats(record: Record) -> list[str]:
+    """Pairs per object, positive ratio per set and family; width and score histograms."""
+    groups = _groups(record)
+    table: dict[tuple[str, str], list[int]] = defaultdict(
+        lambda: [0, 0, 0, 0]
+    )  # objects, pairs, positives, empty
+    widths, scores, skipped = [], [], Counter()
+    for key, item in iter_items(record, "analyze"):
+        ds, attrs = item["datasets"], item["attrs"]
+        row = table[groups[key]]
+        row[0] += 1
+        row[1] += len(ds["width"])
+        row[2] += int(ds["label"].sum())
+        row[3] += int(len(ds["width"]) == 0)
+        widths.append(ds["width"])
+        scores.append(ds["score"])
+        skipped.update({name: int(attrs[name]) for name in ("degenerate_normals", "no_hit", "too_wide")})
+    lines = ["analyze: antipodal pairs"]
+    lines.append(f"  {'set / family':32s} {'objects':>7s} {'pairs/obj':>9s} {'positive':>8s} {'no pair':>7s}")
+    for (set_name, family), (n, pairs, pos, empty) in sorted(table.items()):
+        lines.append(
+            f"  {set_name + ' / ' + family:32s} {n:7d} {pairs / n:9.0f} {_rate(pos, pairs):>8s} {empty:7d}"
+        )
+    lines.append("  skipped vertices: " + ", ".join(f"{k} {v}" for k, v in sorted(skipped.items())))
+    if widths:
+        lines.append("  width:")
+        lines += histogram(np.concatenate(widths), np.linspace(0, 0.08, 9), "mm", 1000)
+        lines.append("  antipodal score:")
+        lines += histogram(np.concatenate(scores), np.array([0, 0.5, 0.8, 0.9, 0.93, 0.96, 0.99, 1.0001]))
+    return lines
+
+
+def validate_stats(record: Record) -> list[str]:
+    """Physics success of analytic positives and negatives per set and family; precision and recall.
+
+    A pair is physics-valid when every tried approach succeeded. Negatives are a sampled fraction
+    f of the analytic negatives, so recall counts each valid negative as 1/f pairs.
+    """
+    groups = _groups(record)
+    fraction = record.manifest["validate"]["negative_fraction"]
+    table: dict[tuple[str, str], np.ndarray] = defaultdict(lambda: np.zeros(4, int))
+    for key, item in iter_items(record, "validate"):
+        ds = item["datasets"]
+        pairs, first = np.unique(ds["pair"], return_index=True)
+        valid = np.logical_and.reduceat(ds["success"], first) if len(first) else np.zeros(0, bool)
+        analytic = ds["analytic_label"][first]
+        table[groups[key]] += [
+            analytic.sum(),
+            (valid & analytic).sum(),
+            (~analytic).sum(),
+            (valid & ~analytic).sum(),
+        ]
+    total = sum(table.values(), np.zeros(4, int))
+    lines = ["validate: physics-valid pairs (all tried approaches held)"]
+    lines.append(f"  {'set / family':32s} {'positives':>9s} {'valid':>7s} {'negatives':>9s} {'valid':>7s}")
+    for (set_name, family), (npos, vpos, nneg, vneg) in sorted(table.items()):
+        lines.append(
+            f"  {set_name + ' / ' + family:32s} {npos:9d} {_rate(vpos, npos)} {nneg:9d} {_rate(vneg, nneg)}"
+        )
+    npos, vpos, nneg, vneg = total
+    missed = vneg / fraction if fraction else 0.0
+    lines.append(f"  analytic label precision vs physics: {_rate(vpos, npos)} ({vpos}/{npos})")
+    recall = vpos / (vpos + missed) if vpos + missed else float("nan")
+    lines.append(f"  analytic label recall vs physics (negatives sampled at {fraction:g}): {recall:6.1%}")
+    return lines
+
+
+STATS: dict[str, Callable[[Record], list[str]]] = {
+    "objects": objects_stats,
+    "analyze": analyze_stats,
+    "validate": validate_stats,
+}
 
 
 def dataset_stats(directory: Path) -> str:

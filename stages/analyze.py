@@ -1,0 +1,67 @@
+"""analyze stage (paper §4, DESIGN.md §6.2): antipodal contact pairs and free approaches per object."""
+
+from __future__ import annotations
+
+import json
+from functools import cache
+from typing import Any
+
+from datagen.antipodal import analyze_mesh
+from datagen.gripper import Gripper, load_gripper
+from datagen.shards import Item
+from datagen.stage import ItemContext, Stage, WorkItem
+
+
+@cache
+def gripper_named(name: str) -> Gripper:
+    """The gripper definition `name` (built-in or a JSON path), loaded once per process."""
+    return load_gripper(name)
+
+
+def plan(manifest: dict[str, Any], upstream: dict[str, list[str]]) -> list[WorkItem]:
+    """One item per object of the objects stage, same keys."""
+    return [WorkItem(key=key) for key in upstream["objects"]]
+
+
+def process(work: WorkItem, ctx: ItemContext) -> Item:
+    obj = ctx.inputs.get("objects", work.key)["datasets"]
+    p = ctx.params
+    result = analyze_mesh(
+        obj["vertices"],
+        obj["faces"],
+        obj["vertex_normals"],
+        gripper_named(p["gripper"]),
+        num_approaches=p["num_approaches"],
+        score_threshold=p["score_threshold"],
+    )
+    counts = result.pop("counts")
+    attrs = {
+        "num_pairs": counts.pop("pairs"),
+        "num_positive": counts.pop("positive"),
+        **counts,  # vertices skipped: degenerate_normals, no_hit, too_wide
+    }
+    return {"datasets": result, "attrs": attrs}
+
+
+def shard_attrs(manifest: dict[str, Any]) -> dict[str, Any]:
+    params = manifest["analyze"]
+    gripper = gripper_named(params["gripper"])
+    return {
+        "num_approaches": params["num_approaches"],
+        "score_threshold": params["score_threshold"],
+        "gripper": gripper.name,
+        "gripper_definition": json.dumps(gripper.definition, sort_keys=True),
+    }
+
+
+STAGE = Stage(
+    name="analyze",
+    directory="grasps",
+    schema="datagen.grasps",
+    schema_version=1,
+    group="objects",
+    inputs=("objects",),
+    plan=plan,
+    process=process,
+    shard_attrs=shard_attrs,
+)
