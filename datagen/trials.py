@@ -1,0 +1,398 @@
+"""Grasp trials in MuJoCo, batched with `mujoco.rollout` (DESIGN.md §6.3).
+
+A trial of grasp (p1, p2, a) on one object, all in the object frame (metres):
+
+1. Pregrasp: the open hand (opening min(w + margin, max)) at the grasp frame; any contact of the
+   gripper's meshes (the convex hulls of its parts, the geometry the grasp analysis checks) or
+   pads with the object deeper than `penetration_tol` flags ``pregrasp_collision`` and the trial
+   is not run.
+2. Close (gravity off): both fingers move inward at `close_speed` under force-limited actuators
+   until both push with ≥ `force_threshold` · max force (then `close_settle` more), or until they
+   are fully closed, or `close_timeout`.
+3. Load: a force of `load_g` · m · g on the object's centre of mass along +x, -x, +y, -y, +z, -z
+   of the gripper frame, `load_time` each (ramped in and out over `load_ramp`), the fingers still
+   squeezing.
+4. Shake: the hand (its mocap target) moves ±`shake_translation` along the approach, then turns
+   ±`shake_rotation` about g through the fingertip centre, `shake_cycles` cycles at
+   `shake_frequency` each, while a world-fixed `shake_load_g` · m · g pulls the object along +a
+   (gravity, as if the hand had grasped top-down and lifted).
+5. Success: both fingers touch the object at the end, and the object moved less than
+   `max_linear` and `max_angular` relative to the hand over the whole trial, bounded as
+   closing + shaking motion (so the stored metrics reproduce the label). Closing motion counts:
+   an object that turns 40° while the pads close (a box pinched across its edges rotating until
+   a face lies flat) is not held at the tried contacts.
+
+How it is batched: the simulation's world frame is each trial's initial gripper frame, so every
+trial shares one control sequence (finger speeds, generalized loads, mocap pose) and differs only
+in its initial state (object pose, finger opening, actuator target). Phase 2 is one
+`Rollout.rollout` over the batch; each trial's closing end is found in its recorded states and
+phases 3-4 are a second rollout from those states. Trials that cannot succeed after closing
+(pregrasp collision, nothing between the fingers, divergence) skip phase 3-4. Each trial starts
+from its own full state with zero warm-start on one MjData, so its result does not depend on the
+batch it ran in, the chunk size or the thread count.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import mujoco
+import numpy as np
+from mujoco import rollout as mj_rollout
+
+from datagen.physics import (
+    HandSpec,
+    ObjectSpec,
+    PhysicsProfile,
+    TrialModel,
+    build_model,
+    object_initial_pose,
+    quat_to_mat,
+)
+
+__all__ = ["REASONS", "TrialProtocol", "grasp_frames", "run_trials"]
+
+# Per-trial outcome codes (`reason` array); 0 is success.
+REASONS = (
+    "success",
+    "pregrasp_collision",  # the open hand penetrates the object: not simulated
+    "diverged",  # NaN, exploding velocity or a MuJoCo warning
+    "closed_empty",  # the fingers closed fully: nothing between them
+    "no_grasp",  # closing ended without both fingers on the object
+    "dropped",  # a finger lost the object during load/shake
+    "slipped",  # both fingers touch, but the object moved too much relative to the hand
+)
+R_SUCCESS, R_PREGRASP, R_DIVERGED, R_EMPTY, R_NO_GRASP, R_DROPPED, R_SLIPPED = range(len(REASONS))
+
+
+@dataclass(frozen=True)
+class TrialProtocol:
+    """Every number of the trial protocol (SI units: m, s, rad, N; loads in multiples of g)."""
+
+    penetration_tol: float = 0.001
+    close_speed: float = 0.1  # per finger, m/s
+    close_timeout: float = 1.0
+    close_settle: float = 0.05  # hold after the force threshold before loading
+    force_threshold: float = 0.9  # fraction of the max finger force, on both fingers
+    closed_tol: float = 0.0005  # a finger this close to the closing plane is fully closed
+    gravity: float = 9.81
+    load_g: float = 1.0
+    load_time: float = 0.5  # per direction
+    load_ramp: float = 0.05
+    load_axes: tuple[str, ...] = ("+x", "-x", "+y", "-y", "+z", "-z")
+    shake_translation: float = 0.03
+    shake_rotation: float = 0.4
+    shake_frequency: float = 2.0
+    shake_cycles: int = 2
+    shake_load_g: float = 1.0
+    max_linear: float = 0.05
+    max_angular: float = math.radians(15.0)
+    # m/s or rad/s. An object squeezed out of a 70 N pinch legitimately reaches ~10 m/s and
+    # hundreds of rad/s; a numerical blow-up passes this within a few steps.
+    velocity_limit: float = 1000.0
+
+    def as_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["load_axes"] = list(self.load_axes)
+        return d
+
+
+def grasp_frames(p1: np.ndarray, p2: np.ndarray, approach: np.ndarray) -> np.ndarray:
+    """Grasp frames [M,4,4] (paper Eq. 1) in the object frame: y = g, z = a ⊥ g, x = g × a, origin e."""
+    from datagen.gripper import grasp_frame
+
+    return grasp_frame(p1, p2, approach)
+
+
+def _smoothstep(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3 - 2 * x)
+
+
+def _trapezoid(t: np.ndarray, duration: float, ramp: float) -> np.ndarray:
+    """1 inside [0, duration], linear ramps of `ramp` s at both ends (a load switched on and off)."""
+    if ramp <= 0:
+        return ((t >= 0) & (t < duration)).astype(np.float64)
+    return np.clip(np.minimum(t, duration - t) / ramp, 0.0, 1.0)
+
+
+_AXES = {"x": 0, "y": 1, "z": 2}
+
+
+def _schedules(tm: TrialModel, protocol: TrialProtocol) -> tuple[np.ndarray, np.ndarray, int]:
+    """Shared control rows for closing [nA, nc] and load + shake [nB, nc], and the settle steps.
+
+    Every row: ctrl = -close_speed on both fingers (the actuator target keeps moving inward until
+    its clamp, so the fingers squeeze at max force throughout), the object's generalized load,
+    and the mocap pose (world = initial gripper frame).
+    """
+    hand, dt = tm.hand, tm.model.opt.timestep
+    t_close = min(
+        protocol.close_timeout,
+        (hand.max_opening / 2 + tm.profile.close_overshoot) / protocol.close_speed + protocol.close_settle,
+    )
+    n_a = max(1, int(round(t_close / dt)))
+    n_load = int(round(protocol.load_time / dt))
+    period = 1.0 / protocol.shake_frequency
+    n_shake = int(round(protocol.shake_cycles * period / dt))
+    n_b = n_load * len(protocol.load_axes) + 2 * n_shake
+    weight = tm.object_mass * protocol.gravity
+
+    def rows(n: int) -> np.ndarray:
+        u = np.zeros((n, tm.ncontrol))
+        u[:, tm.ctrl_slice] = -protocol.close_speed
+        u[:, tm.mocap_quat_slice.start] = 1.0
+        return u
+
+    u_a = rows(n_a)
+    u_b = rows(n_b)
+    force = np.zeros((n_b, 3))
+    t_load = (np.arange(n_load) + 1) * dt  # the force at step k acts over (t_k, t_k + dt]
+    for i, axis in enumerate(protocol.load_axes):
+        sign = -1.0 if axis[0] == "-" else 1.0
+        seg = slice(i * n_load, (i + 1) * n_load)
+        force[seg, _AXES[axis[-1]]] = (
+            sign * protocol.load_g * weight * _trapezoid(t_load, protocol.load_time, protocol.load_ramp)
+        )
+    s0 = n_load * len(protocol.load_axes)
+    t_s = (np.arange(n_shake) + 1) * dt
+    duration = n_shake * dt
+    # Quarter-period smooth envelopes: a pure sine would start the mocap at velocity A·ω, which
+    # the weld turns into an artificial impulse on the hand.
+    env = _smoothstep(t_s / (period / 4)) * _smoothstep((duration - t_s) / (period / 4))
+    wave = np.sin(2 * np.pi * protocol.shake_frequency * t_s) * env
+    u_b[s0 : s0 + n_shake, tm.mocap_pos_slice.start + 2] = protocol.shake_translation * wave
+    half = 0.5 * protocol.shake_rotation * wave
+    q = u_b[s0 + n_shake : s0 + 2 * n_shake, tm.mocap_quat_slice]
+    q[:, 0], q[:, 2] = np.cos(half), np.sin(half)  # about y = g, through the fingertip centre
+    t_all = (np.arange(2 * n_shake) + 1) * dt
+    force[s0:, 2] = protocol.shake_load_g * weight * np.clip(t_all / max(protocol.load_ramp, dt), 0.0, 1.0)
+    obj_lin = slice(tm.qfrc_slice.start + tm.obj_dof.start, tm.qfrc_slice.start + tm.obj_dof.start + 3)
+    u_b[:, obj_lin] = force
+    n_settle = int(round(protocol.close_settle / dt))
+    return u_a, u_b, n_settle
+
+
+def _relative(tm: TrialModel, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Object centre of mass [...,3] and rotation [...,3,3] in the hand frame, from states [...,nstate]."""
+    qpos = states[..., tm.qpos_adr : tm.qpos_adr + tm.model.nq]
+    hp, hq = qpos[..., 0:3], qpos[..., 3:7]
+    op, oq = qpos[..., 9:12], qpos[..., 12:16]
+    rh_t = np.swapaxes(quat_to_mat(hq), -1, -2)
+    pos = np.einsum("...ij,...j->...i", rh_t, op - hp)
+    rot = rh_t @ quat_to_mat(oq)
+    return pos, rot
+
+
+def _motion(
+    a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Linear (m) and angular (rad) displacement between two relative poses."""
+    lin = np.linalg.norm(b[0] - a[0], axis=-1)
+    rel = np.swapaxes(a[1], -1, -2) @ b[1]
+    cos = np.clip((np.trace(rel, axis1=-2, axis2=-1) - 1) / 2, -1.0, 1.0)
+    return lin, np.arccos(cos)
+
+
+def _bad(tm: TrialModel, states: np.ndarray, protocol: TrialProtocol) -> np.ndarray:
+    """Per-step divergence flags [n, nstep]: non-finite state or velocity beyond the limit."""
+    qvel = states[..., tm.qvel_adr : tm.qvel_adr + tm.model.nv]
+    finite = np.isfinite(states).all(-1)
+    with np.errstate(invalid="ignore"):
+        fast = np.abs(qvel).max(-1) > protocol.velocity_limit
+    return ~finite | fast
+
+
+def _contacts(
+    tm: TrialModel, data: mujoco.MjData, state: np.ndarray, tol: float, model: mujoco.MjModel | None = None
+) -> tuple[bool, bool, float]:
+    """(finger1 touches, finger2 touches, deepest hand-object penetration in m) at one state.
+
+    `model`: `tm.model` (the dynamics' colliders, default) or `tm.check_model` (the gripper's
+    whole meshes); `data` must belong to it.
+    """
+    model = tm.model if model is None else model
+    mujoco.mj_setState(model, data, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    mujoco.mj_fwdPosition(model, data)
+    n = data.ncon
+    if n == 0:
+        return False, False, 0.0
+    geoms = data.contact.geom[:n]
+    dist = data.contact.dist[:n]
+    close = dist <= tol
+    touch = [bool(np.any(close & np.isin(geoms, tm.hand_geoms[f]).any(1))) for f in ("finger1", "finger2")]
+    return touch[0], touch[1], float(max(0.0, -dist.min()))
+
+
+def _initial_states(tm: TrialModel, frames: np.ndarray, openings: np.ndarray) -> np.ndarray:
+    """Initial FULLPHYSICS states [M, nstate]: hand at the origin, fingers open, object placed."""
+    m = tm.model
+    data = mujoco.MjData(m)
+    base = np.empty(tm.nstate)
+    mujoco.mj_getState(m, data, base, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    x0 = np.tile(base, (len(frames), 1))
+    x0[:, 0] = 0.0
+    qpos = x0[:, tm.qpos_adr : tm.qpos_adr + m.nq]
+    qpos[:, 0:7] = [0, 0, 0, 1, 0, 0, 0]
+    qpos[:, 7] = qpos[:, 8] = openings / 2
+    pos, quat = object_initial_pose(frames, tm.center_mass)
+    qpos[:, 9:12], qpos[:, 12:16] = pos, quat
+    x0[:, tm.qvel_adr : tm.qvel_adr + m.nv] = 0.0
+    x0[:, tm.act_adr : tm.act_adr + 2] = (openings / 2)[:, None]  # actuator targets start at the opening
+    return x0
+
+
+def _finger_force(tm: TrialModel, states: np.ndarray) -> np.ndarray:
+    """Closing force (N, > 0 squeezes) of both fingers [..., 2], the actuators' own law."""
+    q = states[..., tm.qpos_adr + 7 : tm.qpos_adr + 9]
+    qd = states[..., tm.qvel_adr + 6 : tm.qvel_adr + 8]
+    act = states[..., tm.act_adr : tm.act_adr + 2]
+    p = tm.profile
+    f = p.finger_kp * (act - q) - p.finger_kv * qd
+    return -np.clip(f, -tm.hand.max_force, tm.hand.max_force)
+
+
+def run_trials(
+    obj: ObjectSpec | Mapping[str, Any],
+    grasps: tuple[np.ndarray, np.ndarray, np.ndarray],
+    profile: PhysicsProfile | None = None,
+    protocol: TrialProtocol | None = None,
+    *,
+    hand: HandSpec | None = None,
+    threads: int = 1,
+    chunk: int = 32,
+) -> dict[str, np.ndarray]:
+    """Run M grasp trials of one object; every output is an array [M].
+
+    `obj`: an `ObjectSpec` or an `objects` shard item. `grasps` = (p1 [M,3], p2 [M,3], approach
+    [M,3]) in the object frame (m). Returns ``success`` bool, ``closing_linear`` /
+    ``closing_angular`` (object motion relative to the hand from the start to the end of closing,
+    m / rad), ``shaking_linear`` / ``shaking_angular`` (from the end of closing to the end of the
+    shake), ``pregrasp_collision`` bool, ``diverged`` bool, ``reason`` uint8 (index into
+    `REASONS`), ``closing_time`` (s, length of the closing phase), ``failure_time`` (s after
+    closing at which the object first moved beyond the limits; NaN if never; loads occupy
+    [0, 6·load_time), the shake follows), ``penetration`` (m, deepest hand-object contact at the
+    end of closing or of the trial). Quantities not simulated are NaN. Raises `ItemError` if the
+    object cannot be modelled; a diverged trial is flagged, never raised.
+    """
+    if not isinstance(obj, ObjectSpec):
+        obj = ObjectSpec.from_item(obj)
+    profile = profile or PhysicsProfile()
+    protocol = protocol or TrialProtocol()
+    tm = build_model(obj, hand, profile)
+    p1, p2, approach = (np.atleast_2d(np.asarray(a, np.float64)) for a in grasps)
+    n_trials = len(p1)
+    out = {
+        "success": np.zeros(n_trials, bool),
+        "closing_linear": np.full(n_trials, np.nan),
+        "closing_angular": np.full(n_trials, np.nan),
+        "shaking_linear": np.full(n_trials, np.nan),
+        "shaking_angular": np.full(n_trials, np.nan),
+        "pregrasp_collision": np.zeros(n_trials, bool),
+        "diverged": np.zeros(n_trials, bool),
+        "reason": np.zeros(n_trials, np.uint8),
+        "closing_time": np.full(n_trials, np.nan),
+        "failure_time": np.full(n_trials, np.nan),
+        "penetration": np.full(n_trials, np.nan),
+    }
+    if n_trials == 0:
+        return out
+    m = tm.model
+    dt = m.opt.timestep
+    frames = grasp_frames(p1, p2, approach)
+    widths = np.linalg.norm(p2 - p1, axis=1)
+    x0 = _initial_states(tm, frames, tm.hand.opening(widths))
+    data = [mujoco.MjData(m) for _ in range(max(1, threads))]
+
+    # 1. pregrasp penetration against the gripper's meshes, one mj_fwdPosition per trial
+    check = mujoco.MjData(tm.check_model)
+    for i in range(n_trials):
+        depth = _contacts(tm, check, x0[i], 0.0, tm.check_model)[2]
+        if depth > protocol.penetration_tol:
+            out["pregrasp_collision"][i] = True
+    out["reason"][out["pregrasp_collision"]] = R_PREGRASP
+
+    u_a, u_b, n_settle = _schedules(tm, protocol)
+    n_a, n_b = len(u_a), len(u_b)
+    x_mid = np.full_like(x0, np.nan)
+    start_rel = _relative(tm, x0)
+    with mj_rollout.Rollout(nthread=threads if threads > 1 else 0) as pool:
+
+        def roll(x: np.ndarray, u: np.ndarray) -> np.ndarray:
+            state, _ = pool.rollout(
+                [m], data, x, np.broadcast_to(u, (len(x), *u.shape)).copy(), control_spec=tm.control_spec
+            )
+            return state
+
+        # 2. closing
+        todo = np.flatnonzero(~out["pregrasp_collision"])
+        for lo in range(0, len(todo), chunk):
+            idx = todo[lo : lo + chunk]
+            st = roll(x0[idx], u_a)
+            bad = _bad(tm, st, protocol)
+            q = st[..., tm.qpos_adr + 7 : tm.qpos_adr + 9]
+            closed = (q <= protocol.closed_tol).all(-1)
+            gripped = (_finger_force(tm, st) >= protocol.force_threshold * tm.hand.max_force).all(-1)
+            for j, i in enumerate(idx):
+                first_closed = np.flatnonzero(closed[j])
+                first_grip = np.flatnonzero(gripped[j] & ~closed[j])
+                end = n_a - 1
+                if len(first_grip) and (not len(first_closed) or first_grip[0] < first_closed[0]):
+                    end = min(first_grip[0] + n_settle, n_a - 1)
+                elif len(first_closed):
+                    end = first_closed[0]
+                expected = (end + 1) * dt
+                if bad[j, : end + 1].any() or abs(st[j, end, 0] - expected) > 0.5 * dt:
+                    out["diverged"][i] = True
+                    out["reason"][i] = R_DIVERGED
+                    continue
+                x_mid[i] = st[j, end]
+                out["closing_time"][i] = expected
+                lin, ang = _motion((start_rel[0][i], start_rel[1][i]), _relative(tm, st[j, end]))
+                out["closing_linear"][i], out["closing_angular"][i] = lin, ang
+                if closed[j, end]:
+                    out["reason"][i] = R_EMPTY
+                    continue
+                t1, t2, depth = _contacts(tm, data[0], st[j, end], 0.0)
+                out["penetration"][i] = depth
+                if not (t1 and t2):
+                    out["reason"][i] = R_NO_GRASP
+
+        # 3-4. load and shake, for the trials holding the object
+        todo = np.flatnonzero((out["reason"] == R_SUCCESS) & np.isfinite(x_mid[:, 0]))
+        for lo in range(0, len(todo), chunk):
+            idx = todo[lo : lo + chunk]
+            x = x_mid[idx].copy()
+            x[:, 0] = 0.0  # time restarts: the schedule is relative to the end of closing
+            st = roll(x, u_b)
+            bad = _bad(tm, st, protocol).any(-1) | (np.abs(st[:, -1, 0] - n_b * dt) > 0.5 * dt)
+            mid_rel = _relative(tm, x_mid[idx])
+            path = _relative(tm, st)  # [n, nB, ...]: the motion at every step, for `failure_time`
+            lin_t, ang_t = _motion((mid_rel[0][:, None], mid_rel[1][:, None]), path)
+            lin, ang = lin_t[:, -1], ang_t[:, -1]
+            over = (out["closing_linear"][idx, None] + lin_t >= protocol.max_linear) | (
+                out["closing_angular"][idx, None] + ang_t >= protocol.max_angular
+            )
+            for j, i in enumerate(idx):
+                if bad[j]:
+                    out["diverged"][i] = True
+                    out["reason"][i] = R_DIVERGED
+                    continue
+                out["shaking_linear"][i], out["shaking_angular"][i] = lin[j], ang[j]
+                if over[j].any():
+                    out["failure_time"][i] = (np.argmax(over[j]) + 1) * dt
+                t1, t2, depth = _contacts(tm, data[0], st[j, -1], 0.0)
+                out["penetration"][i] = max(out["penetration"][i], depth)
+                if not (t1 and t2):
+                    out["reason"][i] = R_DROPPED
+                elif (
+                    out["closing_linear"][i] + lin[j] >= protocol.max_linear
+                    or out["closing_angular"][i] + ang[j] >= protocol.max_angular
+                ):
+                    out["reason"][i] = R_SLIPPED
+                else:
+                    out["success"][i] = True
+    return out
