@@ -90,7 +90,7 @@ def run_shard(task: ShardTask) -> dict[str, Any]:
         "seed": seed,
         "input_content_hashes": json.dumps(sorted(task.input_hashes)),
         "params": canonical_json(params),
-        **stage.shard_attrs(params),
+        **stage.shard_attrs(manifest),
     }
     path = write_shard(directory / rel, group=stage.group, items=items, attrs=attrs)
     entry = {

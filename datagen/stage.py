@@ -72,7 +72,7 @@ class Stage:
     schema/schema_version/group: the shard layout it writes (`schemas/<kind>.v<N>.json`);
     inputs: stages whose items it reads; plan(manifest, upstream) -> work items, where
     `upstream[stage]` is the planned key list of each input stage; process(item, ctx) -> Item;
-    shard_attrs(params) -> extra root attributes (thresholds, gripper name, ...).
+    shard_attrs(manifest) -> extra root attributes (thresholds, gripper name, ...).
     """
 
     name: str
@@ -83,7 +83,7 @@ class Stage:
     inputs: tuple[str, ...]
     plan: Callable[[dict[str, Any], dict[str, list[str]]], list[WorkItem]]
     process: Callable[[WorkItem, ItemContext], Item]
-    shard_attrs: Callable[[dict[str, Any]], dict[str, Any]] = lambda params: {}
+    shard_attrs: Callable[[dict[str, Any]], dict[str, Any]] = lambda manifest: {}
 
     def params(self, manifest: dict[str, Any]) -> dict[str, Any]:
         return manifest[self.name]
