@@ -9,11 +9,14 @@ states under one shared control sequence, which is what `mujoco.rollout` runs na
 Bodies:
 
 - ``mocap`` (mocap body, at the world origin): the commanded hand pose; the shake is its motion.
-- ``hand`` (free joint): palm boxes, welded to ``mocap`` by a soft weld equality. The hand keeps
-  real degrees of freedom (rather than being the mocap body itself) so contact velocities, and
-  hence friction, see the hand's motion.
+- ``hand`` (free joint): the palm hulls (mesh geoms of the gripper's hand mesh), welded to
+  ``mocap`` by a soft weld equality. The hand keeps real degrees of freedom (rather than being the
+  mocap body itself) so contact velocities, and hence friction, see the hand's motion.
 - ``finger1`` / ``finger2`` (slide joints along -y / +y, children of the hand): a pad box and the
-  finger boxes. Joint value q = distance of the pad face from the closing plane = opening / 2.
+  finger hull (mesh geom of the gripper's finger mesh) less its front `HandSpec.pad_depth`, which
+  the pad covers; the whole hull is a second geom that collides only in ``check_model``, the copy
+  the pregrasp check runs on. Joint value q = distance of the pad face from the closing plane =
+  opening / 2.
   Each finger has a force-limited integrated-velocity actuator: ctrl is the finger speed (m/s,
   > 0 opens), the actuator's activation is the position target (integrated from ctrl, clamped
   to [-overshoot, max_opening/2]) and the force is clip(kp (act - q) - kv q̇, ±max_force). A
@@ -149,18 +152,19 @@ def _hull(points: np.ndarray) -> tuple[Hull, np.ndarray]:
     return Hull(tuple(tuple(float(c) for c in v) for v in vertices)), qh.equations
 
 
-def _clip_hull(points: np.ndarray, level: float) -> np.ndarray:
-    """Vertices [V',3] of hull(`points` [P,3]) ∩ {y ≥ level}: the hull's vertices there and the
-    points where its edges cross the plane y = level."""
+def _clip_hull(points: np.ndarray, normal: np.ndarray, level: float) -> np.ndarray:
+    """Vertices [V',3] of hull(`points` [P,3]) ∩ {p: normal·p ≥ level}: the hull's vertices there
+    and the points where its edges cross the plane normal·p = level."""
     from scipy.spatial import ConvexHull
 
     qh = ConvexHull(np.asarray(points, dtype=np.float64))
     p = qh.points
-    kept = [p[qh.vertices][p[qh.vertices, 1] >= level]]
+    h = p @ np.asarray(normal, dtype=np.float64) - level
+    kept = [p[qh.vertices][h[qh.vertices] >= 0]]
     edges = np.unique(np.sort(qh.simplices[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1), axis=0)
-    ya, yb = p[edges[:, 0], 1] - level, p[edges[:, 1], 1] - level
-    cross = ya * yb < 0
-    t = (ya[cross] / (ya[cross] - yb[cross]))[:, None]
+    ha, hb = h[edges[:, 0]], h[edges[:, 1]]
+    cross = ha * hb < 0
+    t = (ha[cross] / (ha[cross] - hb[cross]))[:, None]
     kept.append(p[edges[cross, 0]] + t * (p[edges[cross, 1]] - p[edges[cross, 0]]))
     return np.unique(np.round(np.concatenate(kept), 9), axis=0)
 
@@ -598,7 +602,10 @@ def build_model(
     # Dynamics: the finger hulls less their front `pad_depth` (left to the pad); pregrasp check:
     # the whole hulls (geoms "..._check", colliding only in `TrialModel.check_model`).
     cut = hand.pad.lo[1] + hand.pad_depth
-    body_hulls = [_clip_hull(h.array(), cut) for h in hand.finger_hulls]
+    body_hulls = [_clip_hull(h.array(), np.array([0.0, 1.0, 0.0]), cut) for h in hand.finger_hulls]
+    for body in body_hulls:
+        if len(body) < 4 or np.linalg.svd(body - body.mean(0), compute_uv=False)[2] < 1e-7:
+            raise ValueError(f"HandSpec {hand.name}: pad_depth {hand.pad_depth} m leaves a flat finger hull")
     no_contact = {**hand_kw, "contype": 0, "conaffinity": 0}
     cut_geoms: list[Any] = []
     check_geoms: list[Any] = []
@@ -613,8 +620,9 @@ def build_model(
         jnt.limited = mujoco.mjtLimited.mjLIMITED_TRUE
         jnt.range = [0.0, hand.max_opening / 2]
         _add_box(fb, hand.pad, sign, name=f"pad{k}", **hand_kw)
-        for i, (hull, body) in enumerate(zip(hand.finger_hulls, body_hulls, strict=True)):
+        for i, body in enumerate(body_hulls):
             cut_geoms.append(_add_hull(spec, fb, f"finger{k}_{i}", body * flip, **hand_kw))
+        for i, hull in enumerate(hand.finger_hulls):
             check_geoms.append(_add_hull(spec, fb, f"finger{k}_{i}_check", hull.array() * flip, **no_contact))
         act = spec.add_actuator(name=f"finger{k}", trntype=mujoco.mjtTrn.mjTRN_JOINT, target=f"finger{k}")
         act.set_to_intvelocity(kp=profile.finger_kp, kv=profile.finger_kv)

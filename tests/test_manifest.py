@@ -34,7 +34,12 @@ def _write(tmp_path: Path, text: str) -> Path:
 
 def test_defaults_are_filled(tmp_path):
     m = load_manifest(_write(tmp_path, GOOD))
-    assert m["dataset"] == {"name": "t", "version": "1", "seed": 5, "stages": ["objects", "analyze", "validate"]}
+    assert m["dataset"] == {
+        "name": "t",
+        "version": "1",
+        "seed": 5,
+        "stages": ["objects", "analyze", "validate"],
+    }
     assert m["objects"]["max_edge"] == 0.003 and m["objects"]["density"] == 150.0
     assert m["objects"]["sets"][0]["limit"] == 0 and m["objects"]["sets"][0]["scale"] == 1.0
     assert m["analyze"]["num_approaches"] == 64
