@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from datagen.physics import ObjectSpec, PhysicsProfile
+from datagen.physics import HandSpec, ObjectSpec, PhysicsProfile
 from datagen.trials import REASONS, TrialProtocol, run_trials
 
 __all__ = [
@@ -132,14 +132,16 @@ def _sphere_grasps(r: float, rng: np.random.Generator, n: int) -> Grasps:
     return -r * d, r * d, _perpendicular(d, rng.uniform(0, 2 * np.pi, n))
 
 
-def _wedge_offset(r: float, alpha: float, pad_half_z: float = 0.0088) -> float:
+def _wedge_offset(r: float, alpha: float, pad_rim: float | None = None) -> float:
     """Offset δ of a chord towards the hand at which the pad's rim meets the surface at angle α.
 
-    Flat pads centred at e cover ±pad_half_z along the approach; for δ > pad_half_z the sphere
-    (or cylinder side) touches the pad's inner rim, where its normal is α off g with
-    sin α = (δ - pad_half_z) / r. Coulomb: the squeeze pushes it out iff tan α > μ.
+    The chord's object centre lies δ beyond e along the approach; flat pads reach `pad_rim`
+    (default: the tip-side rim of `HandSpec()`'s pad, 6.6 mm) beyond e along the approach, so for
+    δ > pad_rim the sphere (or cylinder side) touches the pad's rim, where its normal is α off g
+    with sin α = (δ - pad_rim) / r. Coulomb: the squeeze pushes it out iff tan α > μ.
     """
-    return pad_half_z + r * math.sin(alpha)
+    rim = float(HandSpec().pad.hi[2]) if pad_rim is None else pad_rim
+    return rim + r * math.sin(alpha)
 
 
 def _chord_grasps(r: float, delta: float, rng: np.random.Generator, n: int, axis_z: bool) -> Grasps:

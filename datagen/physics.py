@@ -14,9 +14,9 @@ Bodies:
   mocap body itself) so contact velocities, and hence friction, see the hand's motion.
 - ``finger1`` / ``finger2`` (slide joints along -y / +y, children of the hand): a pad box and the
   finger hull (mesh geom of the gripper's finger mesh) less its front `HandSpec.pad_depth`, which
-  the pad covers; the whole hull is a second geom that collides only in ``check_model``, the copy
-  the pregrasp check runs on. Joint value q = distance of the pad face from the closing plane =
-  opening / 2.
+  the pad covers; the whole hull is a second geom that collides only in ``check_model``, the
+  same model compiled for the pregrasp check. Joint value q = distance of the pad face from the
+  closing plane = opening / 2.
   Each finger has a force-limited integrated-velocity actuator: ctrl is the finger speed (m/s,
   > 0 opens), the actuator's activation is the position target (integrated from ctrl, clamped
   to [-overshoot, max_opening/2]) and the force is clip(kp (act - q) - kv q̇, ±max_force). A
@@ -110,7 +110,7 @@ class HandSpec:
     box pad per finger for the contact patch, fitted within `PAD_TOLERANCE` of the finger's hull
     (`_fit_pad`). The pregrasp check uses exactly these. In the dynamics each finger hull is cut
     `pad_depth` behind the pad's inner face (`build_model`): the pad alone carries the squeeze
-    there, as the finger mesh's inner face is not quite flat (tilted by up to 3°, see
+    there, as the finger mesh's inner face is not quite flat (facets tilted 0.3-3.7°, see
     docs/calibration.md) and a tilted contact under 70 N makes MuJoCo's soft friction creep.
 
     Frames: palm hulls are in the gripper frame (origin e, z = approach); the hand origin is at
@@ -293,9 +293,10 @@ class PhysicsProfile:
       condim-4 contact instead of 6 (~10% faster); impratio 10 with elliptic at 1 ms also held
       3 negatives and changes nothing else.
     - ``timestep`` 2 ms, implicitfast, Newton: 1 ms gives the same labels at twice the cost;
-      4 ms gives them too on this set but the pads sink up to 2.4 mm into a Ø 1 cm cylinder
-      (0.85 mm at 2 ms, 1.3 mm at 3 ms): past half the 4 mm pad, where a box contact's normal
-      can flip and a thin object be pushed through.
+      4 ms gives them too on this set but the pads sink up to 1.8 mm into a Ø 1 cm cylinder
+      (0.85 mm at 2 ms, 1.3 mm at 3 ms): past the 1 mm by which the finger hulls sit behind the
+      pads (`HandSpec.pad_depth`), so the finger mesh's not quite flat face takes part of the
+      squeeze (with the earlier box colliders: 2.4 mm, past half the 4 mm pad).
     - Contacts: ``contact_timeconst`` = 2·timestep (the stiffest MuJoCo allows) and ``solimp``
       dmax 0.999: with MuJoCo's default soft contact (0.02 s, 0.95) a 70 N squeeze drives the
       pads ~15 mm into a 1 g cube (penetration scales with the object's inverse mass); these

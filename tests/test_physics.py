@@ -2,14 +2,23 @@
 
 from __future__ import annotations
 
+import functools
+import json
 import math
+from dataclasses import asdict
 
+import mujoco
 import numpy as np
 import pytest
+import trimesh
 
+from datagen.antipodal import analyze_mesh
+from datagen.approach import approach_vectors
 from datagen.errors import ItemError
-from datagen.physics import HandSpec, ObjectSpec, PhysicsProfile, build_model, hand_spec
-from datagen.trials import REASONS, TrialProtocol, run_trials
+from datagen.gripper import Gripper, load_gripper
+from datagen.physics import PAD_TOLERANCE, HandSpec, ObjectSpec, PhysicsProfile, build_model, hand_spec
+from datagen.primitives import primitive_mesh
+from datagen.trials import REASONS, TrialProtocol, _initial_states, grasp_frames, run_trials
 
 BOX = {"type": "box", "size": [0.04, 0.05, 0.08]}
 STEEL = 7850.0  # kg/m³: heavy enough that μ = 0.05 cannot carry 1 g with 2 × 70 N (7 N < 12.3 N)
@@ -146,11 +155,148 @@ def test_diverged_trial_is_flagged_not_raised(load_g, tmp_path, monkeypatch):
 
 
 def test_hand_spec_matches_shared_gripper():
-    from datagen.gripper import load_gripper
-
     spec = hand_spec(load_gripper("panda"))
     assert spec == HandSpec()
     assert spec.max_force == 70.0 and spec.max_opening == 0.08
+    json.dumps(asdict(spec))  # stored as the validated shard's "hand" attribute
+
+
+def _posed_hulls(gripper: Gripper, frame: np.ndarray, opening: float) -> list[np.ndarray]:
+    """Vertices [V,3] of each part's convex hull at a grasp frame and opening (the analysis' view)."""
+    return [
+        trimesh.transform_points(mesh.convex_hull.vertices, frame @ pose)
+        for mesh, pose in gripper.collision_meshes(opening)
+    ]
+
+
+def test_hand_colliders_are_the_gripper_meshes() -> None:
+    # the pregrasp check's geoms, posed by MuJoCo, are the hulls the analysis tests, vertex for vertex
+    gripper = load_gripper("panda")
+    tm = build_model(ObjectSpec.from_primitive({"type": "sphere", "radius": 0.01}))
+    m, d = tm.check_model, mujoco.MjData(tm.check_model)
+    frame = np.eye(4)  # the trial's world frame is the grasp frame
+    for opening in (0.02, 0.061):
+        x0 = _initial_states(tm, frame[None], np.array([opening]))[0]
+        mujoco.mj_setState(m, d, x0, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        mujoco.mj_fwdPosition(m, d)
+        expected = _posed_hulls(gripper, frame, opening)  # hand, +y finger, -y finger
+        for name, want in zip(("palm0", "finger2_0_check", "finger1_0_check"), expected, strict=True):
+            g = m.geom(name).id
+            assert m.geom_contype[g] and m.geom_conaffinity[g]
+            mesh = m.geom_dataid[g]
+            v = m.mesh_vert[m.mesh_vertadr[mesh] : m.mesh_vertadr[mesh] + m.mesh_vertnum[mesh]]
+            got = d.geom_xpos[g] + v @ d.geom_xmat[g].reshape(3, 3).T
+            assert len(got) == len(want)
+            assert np.abs(got[:, None] - want[None]).max(-1).min(1).max() < 1e-6, name
+    # the pad sticks out of the finger mesh's hull by at most PAD_TOLERANCE (0.5 mm)
+    hull = gripper.fingers[0].mesh.convex_hull
+    finger = trimesh.Trimesh(HandSpec().finger_hulls[0].array()).convex_hull
+    assert finger.volume == pytest.approx(hull.volume, rel=1e-4)
+    pad = HandSpec().pad
+    corners = np.array(
+        [
+            [x, y, z]
+            for x in (pad.lo[0], pad.hi[0])
+            for y in (pad.lo[1], pad.hi[1])
+            for z in (pad.lo[2], pad.hi[2])
+        ]
+    )
+    assert trimesh.proximity.signed_distance(finger, corners).min() > -PAD_TOLERANCE - 1e-6
+    # the dynamics collide the finger hull cut behind the pad, the pregrasp check the whole one
+    cut, whole = (m.geom(f"finger2_0{s}").id for s in ("", "_check"))
+    assert tm.model.geom_contype[cut] and not tm.model.geom_contype[whole]
+    assert not m.geom_contype[cut]
+
+
+PREGRASP_PRIMITIVES = (
+    {"type": "box", "size": [0.037, 0.037, 0.148]},
+    {"type": "cylinder", "radius": 0.02, "height": 0.1},
+    {"type": "sphere", "radius": 0.025},
+)
+# enough of the protocol to close and hold; the pregrasp check does not depend on the rest
+SHORT = TrialProtocol(load_time=0.05, load_ramp=0.01, shake_cycles=1, shake_frequency=10.0)
+
+
+@functools.lru_cache(maxsize=len(PREGRASP_PRIMITIVES))
+def _analysis(index: int, num_approaches: int = 16) -> tuple:
+    """(mesh, analysis, p1, p2, approach vectors [N,A,3]) of PREGRASP_PRIMITIVES[index]."""
+    mesh = primitive_mesh(PREGRASP_PRIMITIVES[index], 0.004)
+    gripper = load_gripper("panda")
+    res = analyze_mesh(mesh.vertices, mesh.faces, mesh.vertex_normals, gripper, num_approaches=num_approaches)
+    p1, p2 = res["p1"].astype(np.float64), res["p2"].astype(np.float64)
+    vectors = approach_vectors(p2 - p1, res["approach0"].astype(np.float64), num_approaches)
+    return mesh, res, p1, p2, vectors
+
+
+def test_pregrasp_check_agrees_with_the_analysis() -> None:
+    # Analysis-free approaches of analytic positives are not pregrasp collisions in MuJoCo. Two
+    # thirds of the sample sit next to a colliding approach, where the object is nearly touching
+    # the gripper and a few mm of collider decide. The box colliders of the first physics model
+    # flagged 3 of these 102 (15 % of such approaches on the box) and 38 % of the trials the
+    # validate stage picks on the quickstart primitives (docs/calibration.md).
+    rng = np.random.default_rng(7)
+    flagged, total = 0, 0
+    for index, prim in enumerate(PREGRASP_PRIMITIVES):
+        _, res, p1, p2, vectors = _analysis(index)
+        free = res["free"]
+        positive = free & res["label"][:, None]
+        boundary = np.flatnonzero(positive & ~(np.roll(free, 1, axis=1) & np.roll(free, -1, axis=1)))
+        anywhere = np.flatnonzero(positive)
+        n_boundary = min(22, len(boundary))
+        pick = np.concatenate(
+            [
+                rng.choice(boundary, n_boundary, replace=False),
+                rng.choice(anywhere, 34 - n_boundary, replace=False),
+            ]
+        )
+        pair, approach = np.unravel_index(np.sort(pick), free.shape)
+        r = run_trials(
+            ObjectSpec.from_primitive(prim), (p1[pair], p2[pair], vectors[pair, approach]), protocol=SHORT
+        )
+        flagged += int(r["pregrasp_collision"].sum())
+        total += len(pair)
+        assert not r["diverged"].any()
+        assert r["success"][~r["pregrasp_collision"]].mean() > 0.8, [
+            reason(r, i) for i in np.flatnonzero(~r["success"])
+        ]
+    assert total >= 100
+    assert flagged <= 0.02 * total, f"{flagged}/{total} analysis-free positives flagged pregrasp_collision"
+
+
+def _deepest_vertex(gripper: Gripper, vertices: np.ndarray, frame: np.ndarray, opening: float) -> float:
+    """How deep (m) the object's deepest vertex lies inside any of the gripper's part hulls."""
+    deepest = -np.inf
+    for mesh, pose in gripper.collision_meshes(opening):
+        hull = mesh.convex_hull  # cached by trimesh
+        local = trimesh.transform_points(vertices, np.linalg.inv(frame @ pose))
+        signed = local @ hull.face_normals.T - (hull.face_normals * hull.triangles[:, 0]).sum(1)
+        deepest = max(deepest, float((-signed.max(1)).max()))  # > 0: inside, by the nearest face
+    return deepest
+
+
+def test_deep_analysis_collisions_are_flagged() -> None:
+    # the converse: approaches the analysis finds colliding, with an object vertex ≥ 3 mm inside a
+    # gripper part (so MuJoCo's penetration depth is ≥ 3 mm), are rejected before simulation
+    gripper = load_gripper("panda")
+    rng = np.random.default_rng(11)
+    for index, prim in enumerate(PREGRASP_PRIMITIVES[:2]):  # the sphere's approaches are all free
+        mesh, res, p1, p2, vectors = _analysis(index)
+        pair, approach = np.nonzero(~res["free"])
+        pick = rng.choice(len(pair), 60, replace=False)
+        pair, approach = pair[pick], approach[pick]
+        frames = grasp_frames(p1[pair], p2[pair], vectors[pair, approach])
+        openings = gripper.opening(np.linalg.norm(p2[pair] - p1[pair], axis=1))
+        depth = np.array(
+            [_deepest_vertex(gripper, mesh.vertices, f, o) for f, o in zip(frames, openings, strict=True)]
+        )
+        deep = depth >= 0.003
+        assert deep.sum() >= 10
+        r = run_trials(
+            ObjectSpec.from_primitive(prim),
+            (p1[pair[deep]], p2[pair[deep]], vectors[pair[deep], approach[deep]]),
+        )
+        assert r["pregrasp_collision"].all(), prim
+        assert (r["reason"] == REASONS.index("pregrasp_collision")).all()
 
 
 def test_profile_round_trip():
