@@ -43,6 +43,7 @@ import mujoco
 import numpy as np
 from mujoco import rollout as mj_rollout
 
+from datagen.gripper import grasp_frame
 from datagen.physics import (
     HandSpec,
     ObjectSpec,
@@ -53,7 +54,7 @@ from datagen.physics import (
     quat_to_mat,
 )
 
-__all__ = ["REASONS", "TrialProtocol", "grasp_frames", "run_trials"]
+__all__ = ["REASONS", "TrialProtocol", "run_trials"]
 
 # Per-trial outcome codes (`reason` array); 0 is success.
 REASONS = (
@@ -98,13 +99,6 @@ class TrialProtocol:
         d = asdict(self)
         d["load_axes"] = list(self.load_axes)
         return d
-
-
-def grasp_frames(p1: np.ndarray, p2: np.ndarray, approach: np.ndarray) -> np.ndarray:
-    """Grasp frames [M,4,4] (paper Eq. 1) in the object frame: y = g, z = a ⊥ g, x = g × a, origin e."""
-    from datagen.gripper import grasp_frame
-
-    return grasp_frame(p1, p2, approach)
 
 
 def _smoothstep(x: np.ndarray) -> np.ndarray:
@@ -302,7 +296,7 @@ def run_trials(
         return out
     m = tm.model
     dt = m.opt.timestep
-    frames = grasp_frames(p1, p2, approach)
+    frames = grasp_frame(p1, p2, approach)
     widths = np.linalg.norm(p2 - p1, axis=1)
     x0 = _initial_states(tm, frames, tm.hand.opening(widths))
     data = [mujoco.MjData(m) for _ in range(max(1, threads))]

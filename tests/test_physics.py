@@ -15,10 +15,10 @@ import trimesh
 from datagen.antipodal import analyze_mesh
 from datagen.approach import approach_vectors
 from datagen.errors import ItemError
-from datagen.gripper import Gripper, load_gripper
+from datagen.gripper import Gripper, grasp_frame, load_gripper
 from datagen.physics import PAD_TOLERANCE, HandSpec, ObjectSpec, PhysicsProfile, build_model, hand_spec
 from datagen.primitives import primitive_mesh
-from datagen.trials import REASONS, TrialProtocol, _initial_states, grasp_frames, run_trials
+from datagen.trials import REASONS, TrialProtocol, _initial_states, run_trials
 
 BOX = {"type": "box", "size": [0.04, 0.05, 0.08]}
 STEEL = 7850.0  # kg/m³: heavy enough that μ = 0.05 cannot carry 1 g with 2 × 70 N (7 N < 12.3 N)
@@ -284,7 +284,7 @@ def test_deep_analysis_collisions_are_flagged() -> None:
         pair, approach = np.nonzero(~res["free"])
         pick = rng.choice(len(pair), 60, replace=False)
         pair, approach = pair[pick], approach[pick]
-        frames = grasp_frames(p1[pair], p2[pair], vectors[pair, approach])
+        frames = grasp_frame(p1[pair], p2[pair], vectors[pair, approach])
         openings = gripper.opening(np.linalg.norm(p2[pair] - p1[pair], axis=1))
         depth = np.array(
             [_deepest_vertex(gripper, mesh.vertices, f, o) for f, o in zip(frames, openings, strict=True)]
