@@ -112,10 +112,17 @@ def approach_vectors(g: np.ndarray, a0: np.ndarray, num_approaches: int = 64) ->
     a0 is first made orthogonal to g and unit (a no-op for `approach0`'s output, and a guard for
     float32 copies read back from a shard).
     """
+    return approach_vector(g, a0, np.arange(num_approaches)[None, :], num_approaches)
+
+
+def approach_vector(g: np.ndarray, a0: np.ndarray, k: np.ndarray, num_approaches: int = 64) -> np.ndarray:
+    """Approach k of each pair [N,3]: a0 rotated about g by 2πk/A; k [N], or [N,K] / [1,K] for [N,K,3]."""
     g, a0 = _unit_axes(g, a0)
-    theta = 2.0 * np.pi * np.arange(num_approaches) / num_approaches
+    k = np.asarray(k)
+    theta = 2.0 * np.pi * (k if k.ndim > 1 else k[:, None]) / num_approaches
     x0 = np.cross(g, a0)
-    return np.cos(theta)[None, :, None] * a0[:, None] + np.sin(theta)[None, :, None] * x0[:, None]
+    vectors = np.cos(theta)[..., None] * a0[:, None] + np.sin(theta)[..., None] * x0[:, None]
+    return vectors if k.ndim > 1 else vectors[:, 0]
 
 
 def approach_frames(p1: np.ndarray, p2: np.ndarray, a0: np.ndarray, num_approaches: int = 64) -> np.ndarray:

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from datagen.stages.analyze import gripper_named
 
-from datagen.approach import approach_vectors
+from datagen.approach import approach_vector
 from datagen.physics import HandSpec, PhysicsProfile, hand_spec
 from datagen.shards import Item
 from datagen.stage import ItemContext, Stage, WorkItem
@@ -81,8 +81,7 @@ def process(work: WorkItem, ctx: ItemContext) -> Item:
     p1 = grasps["p1"][pair].astype(np.float64)
     p2 = grasps["p2"][pair].astype(np.float64)
     num_approaches = grasps["free"].shape[1]
-    vectors = approach_vectors(p2 - p1, grasps["approach0"][pair], num_approaches)
-    a = vectors[np.arange(len(pair)), approach] if len(pair) else np.zeros((0, 3))
+    a = approach_vector(p2 - p1, grasps["approach0"][pair], approach, num_approaches) if len(pair) else p1
     result = run_trials(
         obj, (p1, p2, a), physics_profile(ctx.params), trial_protocol(ctx.params), hand=_hand(ctx.manifest)
     )

@@ -1,0 +1,103 @@
+"""Contact labels moved into a scene (paper §4 "Scene construction", DESIGN.md §6.4).
+
+Each object's pairs are moved to the world by its pose. Physics validity belongs to the pair (the
+outcomes of its tried approaches, combined by a rule), because in free space only the fingers
+touch the object. Every approach that was free of the object in the single-mesh analysis is
+checked again against the whole scene (every object, the tray and the ground), and a pair is
+positive when it is physics-valid and some approach is free in the scene and executable.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from datagen.approach import approach_vector, approach_vectors, collides_fcl, free_mask
+from datagen.gripper import Gripper, grasp_frame
+from datagen.tray import tray_mesh
+
+# Physics verdicts of a pair.
+UNTRIED, INVALID, VALID = -1, 0, 1
+GROUND_HALF = 0.5  # m; half-size of the ground slab under the tray
+
+
+def physics_verdict(num_pairs: int, pair: np.ndarray, success: np.ndarray, rule: str = "all") -> np.ndarray:
+    """[N] int8 per pair: VALID or INVALID from its trials combined by `rule` (all, any), else UNTRIED."""
+    verdict = np.full(num_pairs, UNTRIED, dtype=np.int8)
+    if len(pair) == 0:
+        return verdict
+    if rule not in ("all", "any"):
+        raise ValueError(f"unknown physics rule {rule!r} (all or any)")
+    order = np.argsort(pair, kind="stable")
+    pairs, starts = np.unique(pair[order], return_index=True)
+    combine = np.logical_and if rule == "all" else np.logical_or
+    verdict[pairs] = np.where(combine.reduceat(success[order], starts), VALID, INVALID)
+    return verdict
+
+
+def ground_mesh(thickness: float = 0.01) -> trimesh.Trimesh:
+    """A slab whose top face is the ground plane z = 0 (world frame, m)."""
+    box = trimesh.creation.box((2 * GROUND_HALF, 2 * GROUND_HALF, thickness))
+    box.apply_translation((0.0, 0.0, -thickness / 2))
+    return box
+
+
+def fixtures_mesh() -> trimesh.Trimesh:
+    """The tray and the ground slab under it, world frame: the scene's static geometry."""
+    return trimesh.util.concatenate([tray_mesh(), ground_mesh()])
+
+
+def scene_mesh(
+    meshes: list[trimesh.Trimesh], poses: np.ndarray, fixed: list[trimesh.Trimesh]
+) -> trimesh.Trimesh:
+    """All object meshes posed in the world ([K,4,4] object→world) plus the fixed meshes, as one mesh."""
+    posed = [mesh.copy().apply_transform(pose) for mesh, pose in zip(meshes, poses, strict=True)]
+    return trimesh.util.concatenate(posed + list(fixed))
+
+
+def to_world(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
+    return np.asarray(points, dtype=np.float64) @ pose[:3, :3].T + pose[:3, 3]
+
+
+def scene_free_mask(
+    gripper: Gripper,
+    others: trimesh.Trimesh | None,
+    fixtures: trimesh.Trimesh,
+    p1: np.ndarray,
+    p2: np.ndarray,
+    approach0: np.ndarray,
+    object_free: np.ndarray,
+) -> np.ndarray:
+    """[N,A] bool: approach free of its object (the analysis mask) AND of the rest of the scene.
+
+    `others`: the other objects posed in the world (None if there are none); `fixtures`: tray and
+    ground (`fixtures_mesh`). p1, p2, approach0 in the world frame (m). The other objects go
+    through `free_mask`, which is exact for object-sized meshes; the fixtures' few large
+    triangles go through python-fcl pose by pose, only where every other check left the approach
+    free, because `free_mask` cuts every triangle into millimetre pieces. Never free where the
+    gripper's real meshes touch the scene.
+    """
+    free = object_free.copy()
+    if len(p1) == 0:
+        return free
+    num_approaches = object_free.shape[1]
+    if others is not None:
+        free &= free_mask(gripper, others.vertices, others.faces, p1, p2, approach0, num_approaches)
+    pair, k = np.nonzero(free)
+    if len(pair):
+        a = approach_vector(p2[pair] - p1[pair], approach0[pair], k, num_approaches)
+        frames = grasp_frame(p1[pair], p2[pair], a)
+        openings = gripper.opening(np.linalg.norm(p2[pair] - p1[pair], axis=1))
+        free[pair, k] = ~collides_fcl(gripper, fixtures.vertices, fixtures.faces, frames, openings)
+    return free
+
+
+def executable(
+    p1: np.ndarray, p2: np.ndarray, approach0: np.ndarray, num_approaches: int, max_angle: float
+) -> np.ndarray:
+    """[N,A] bool: approach k points downward, within `max_angle` (rad, < π/2 + 0) of world -z.
+
+    With max_angle = π/2 every strictly downward approach (a_z < 0) is executable.
+    """
+    a = approach_vectors(p2 - p1, approach0, num_approaches)
+    return a[..., 2] < -np.cos(max_angle) - 1e-9

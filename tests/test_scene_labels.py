@@ -1,0 +1,102 @@
+"""Labels moved into a scene: physics verdicts, the scene free mask against every mesh, executability."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from datagen.approach import approach0, approach_frames, collides_fcl, free_mask
+from datagen.gripper import load_gripper
+from datagen.scene_labels import (
+    INVALID,
+    UNTRIED,
+    VALID,
+    executable,
+    fixtures_mesh,
+    physics_verdict,
+    scene_free_mask,
+    scene_mesh,
+    to_world,
+)
+from datagen.tray import FLOOR_Z
+
+A = 16
+
+
+@pytest.fixture(scope="module")
+def panda():
+    return load_gripper("panda")
+
+
+def test_physics_verdict_rules():
+    pair = np.array([2, 0, 0, 3])
+    success = np.array([True, True, False, True])
+    np.testing.assert_array_equal(
+        physics_verdict(5, pair, success, "all"), [INVALID, UNTRIED, VALID, VALID, UNTRIED]
+    )
+    np.testing.assert_array_equal(
+        physics_verdict(5, pair, success, "any"), [VALID, UNTRIED, VALID, VALID, UNTRIED]
+    )
+    assert (physics_verdict(3, pair[:0], success[:0]) == UNTRIED).all()
+
+
+def _cube_on_tray_floor(panda, z: float):
+    """A 4 cm cube resting on the tray floor, one pair across x at height z above the floor (world)."""
+    cube = trimesh.creation.box((0.04, 0.04, 0.04))
+    pose = np.eye(4)
+    pose[2, 3] = FLOOR_Z + 0.02
+    p1 = np.array([[-0.02, 0.0, z - 0.02]])
+    p2 = np.array([[0.02, 0.0, z - 0.02]])
+    a0 = approach0(p2 - p1)
+    object_free = free_mask(panda, cube.vertices, cube.faces, p1, p2, a0, A)
+    return to_world(pose, p1), to_world(pose, p2), a0 @ pose[:3, :3].T, object_free
+
+
+def test_grasp_low_on_an_object_from_above_hits_the_tray(panda):
+    fixtures = fixtures_mesh()
+    p1, p2, a0, object_free = _cube_on_tray_floor(panda, z=0.004)
+    assert object_free[0, 0]  # alone, a top-down grasp of the bottom edge clears the cube
+    assert not scene_free_mask(panda, None, fixtures, p1, p2, a0, object_free)[
+        0, 0
+    ]  # fingertips in the floor
+    high = _cube_on_tray_floor(panda, z=0.03)
+    assert scene_free_mask(panda, None, fixtures, *high)[0, 0]  # high on the cube: fingertips clear
+
+
+def test_scene_mask_agrees_with_independent_fcl(panda):
+    rng = np.random.default_rng(4)
+    meshes = [trimesh.creation.box((0.03, 0.05, 0.04)), trimesh.creation.icosphere(radius=0.025)]
+    poses = np.tile(np.eye(4), (2, 1, 1))
+    poses[0, :3, 3] = (0.15, 0.0, FLOOR_Z + 0.02)  # near the +x wall
+    poses[1, :3, 3] = (0.105, 0.0, FLOOR_Z + 0.025)
+    fixtures = fixtures_mesh()
+    others = scene_mesh(meshes[1:], poses[1:], [])
+    box = trimesh.remesh.subdivide_to_size(meshes[0].vertices, meshes[0].faces, 0.004)[0]
+    p1 = box[rng.choice(len(box), 40, replace=False)]
+    p2 = p1.copy()
+    axis = np.argmax(np.abs(p1) / [0.015, 0.025, 0.02], axis=1)
+    p2[np.arange(40), axis] *= -1  # the opposite face
+    keep = np.linalg.norm(p2 - p1, axis=1) <= 0.06
+    p1, p2 = p1[keep], p2[keep]
+    a0 = approach0(p2 - p1)
+    object_free = free_mask(panda, meshes[0].vertices, meshes[0].faces, p1, p2, a0, A)
+    w1, w2 = to_world(poses[0], p1), to_world(poses[0], p2)
+    free = scene_free_mask(panda, others, fixtures, w1, w2, a0, object_free)
+    world = scene_mesh(meshes, poses, [fixtures])
+    frames = approach_frames(w1, w2, a0, A).reshape(-1, 4, 4)
+    openings = np.repeat(panda.opening(np.linalg.norm(w2 - w1, axis=1)), A)
+    fcl_hit = collides_fcl(panda, world.vertices, world.faces, frames, openings).reshape(free.shape)
+    assert not (free & fcl_hit).any()  # never free where fcl sees a collision
+    assert (free | fcl_hit).mean() > 0.99  # and hardly ever colliding where fcl finds none
+    assert free.any() and (object_free & ~free).any()  # the sample holds both outcomes
+
+
+def test_executable_means_pointing_down():
+    p1, p2 = np.array([[0.0, -0.02, 0.0]]), np.array([[0.0, 0.02, 0.0]])
+    a0 = approach0(p2 - p1)
+    np.testing.assert_allclose(a0, [[0, 0, -1]], atol=1e-12)
+    ok = executable(p1, p2, a0, A, np.pi / 2)[0]
+    assert ok[0] and not ok[A // 2] and not ok[A // 4]  # down yes; up no; horizontal no
+    assert ok.sum() == A // 2 - 1
+    assert executable(p1, p2, a0, A, np.radians(30))[0].sum() == 3  # 0 and ±22.5°
