@@ -208,11 +208,15 @@ def _run_stage(
     tasks = []
     for index in pending:
         group = groups[index]
-        input_hashes = {hashes[dep][w.key] for dep in stage.inputs for w in group if w.key in hashes[dep]}
-        needed = {
-            dep: {w.key: locations[dep][w.key] for w in group if w.key in locations[dep]}
-            for dep in stage.inputs
-        }
+        if stage.keyed_inputs:
+            input_hashes = {hashes[dep][w.key] for dep in stage.inputs for w in group if w.key in hashes[dep]}
+            needed = {
+                dep: {w.key: locations[dep][w.key] for w in group if w.key in locations[dep]}
+                for dep in stage.inputs
+            }
+        else:  # any item may read any input item
+            input_hashes = {h for dep in stage.inputs for h in hashes[dep].values()}
+            needed = locations
         tasks.append(
             ShardTask(
                 stage=stage.name,

@@ -70,8 +70,10 @@ class Stage:
 
     name: manifest section and stage name; directory: sub-folder of the dataset for its shards;
     schema/schema_version/group: the shard layout it writes (`schemas/<kind>.v<N>.json`);
-    inputs: stages whose items it reads; plan(manifest, upstream) -> work items, where
-    `upstream[stage]` is the planned key list of each input stage; process(item, ctx) -> Item;
+    inputs: stages whose items it reads; keyed_inputs: its items read the input items of the same
+    key (else an item may read any input item, e.g. a scene draws from all objects);
+    plan(manifest, upstream) -> work items, where `upstream[stage]` is the planned key list of each
+    input stage; process(item, ctx) -> Item;
     shard_attrs(manifest) -> extra root attributes (thresholds, gripper name, ...).
     """
 
@@ -84,6 +86,7 @@ class Stage:
     plan: Callable[[dict[str, Any], dict[str, list[str]]], list[WorkItem]]
     process: Callable[[WorkItem, ItemContext], Item]
     shard_attrs: Callable[[dict[str, Any]], dict[str, Any]] = lambda manifest: {}
+    keyed_inputs: bool = True
 
     def params(self, manifest: dict[str, Any]) -> dict[str, Any]:
         return manifest[self.name]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections import Counter, defaultdict
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -142,10 +143,39 @@ def validate_stats(record: Record) -> list[str]:
     return lines
 
 
+def scenes_stats(record: Record) -> list[str]:
+    """Objects per scene, pairs and positives per scene by clutter level, visible fraction per snapshot."""
+    by_level: dict[int, list[np.ndarray]] = defaultdict(list)
+    visible: list[np.ndarray] = []
+    frames: np.ndarray | None = None
+    for _, item in iter_items(record, "scenes"):
+        ds = item["datasets"]
+        kept = len(ds["object_ids"])
+        drawn = kept + len(json.loads(item["attrs"]["removed_objects"]))
+        by_level[drawn].append(np.array([kept, len(ds["label"]), ds["label"].sum()]))
+        visible.append(ds["visible"])
+        frames = ds["snapshot_frames"]
+    lines = [f"scenes: {sum(len(v) for v in by_level.values())} scenes"]
+    lines.append(
+        f"  {'drawn':>5s} {'scenes':>6s} {'kept/scene':>10s} {'pairs/scene':>11s} {'positive/scene':>14s}"
+    )
+    for level, rows in sorted(by_level.items()):
+        kept, pairs, positive = np.mean(rows, axis=0)
+        lines.append(f"  {level:5d} {len(rows):6d} {kept:10.1f} {pairs:11.1f} {positive:14.1f}")
+    if visible and frames is not None:
+        vis = np.concatenate(visible)
+        shares = ", ".join(
+            f"{n} frames {v:.1%}" for n, v in zip(frames, vis.mean(axis=0) if len(vis) else [], strict=False)
+        )
+        lines.append(f"  pairs visible per snapshot: {shares}")
+    return lines
+
+
 STATS: dict[str, Callable[[Record], list[str]]] = {
     "objects": objects_stats,
     "analyze": analyze_stats,
     "validate": validate_stats,
+    "scenes": scenes_stats,
 }
 
 

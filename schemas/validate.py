@@ -173,7 +173,10 @@ def _validate_item(g: h5py.Group, spec: dict[str, Any], where: str) -> list[str]
         if not isinstance(ds, h5py.Dataset):
             problems.append(f"{where}: '{name}' is not a dataset")
             continue
-        if np.dtype(ds.dtype) != np.dtype(ds_spec["dtype"]):
+        if ds_spec["dtype"] == "bytes":  # fixed-length byte strings of any length
+            if ds.dtype.kind != "S":
+                problems.append(f"{where}/{name}: dtype {ds.dtype}, layout says fixed-length bytes")
+        elif np.dtype(ds.dtype) != np.dtype(ds_spec["dtype"]):
             problems.append(f"{where}/{name}: dtype {ds.dtype}, layout says {ds_spec['dtype']}")
         shape = ds_spec["shape"]
         if len(ds.shape) != len(shape):

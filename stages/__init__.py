@@ -7,7 +7,7 @@ from importlib import import_module
 from datagen.stage import Stage
 
 # Pipeline order; a stage reads only stages before it.
-STAGE_NAMES = ("objects", "analyze", "validate")
+STAGE_NAMES = ("objects", "analyze", "validate", "scenes")
 
 
 def get_stage(name: str) -> Stage:

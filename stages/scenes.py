@@ -1,0 +1,195 @@
+"""scenes stage (paper §4 "Scene construction", §5.2; DESIGN.md §6.4): cluttered trays with labels.
+
+Per scene: draw objects, drop them into the tray in PyBullet, render T depth views (exact ray
+casting of the same meshes, which agrees with PyBullet's renderer), add Kinect-style noise,
+store uint16 depth, fuse TSDF snapshots from the stored depth, and move every object's tried
+pairs into the scene with their physics verdict, scene free mask and visibility.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import numpy as np
+import trimesh
+from datagen.stages.analyze import gripper_named
+
+from datagen.cameras import (
+    camera_poses,
+    depth_to_uint16,
+    intrinsics,
+    jittered_fov,
+    kinect_noise,
+    render_depth,
+    uint16_to_depth,
+)
+from datagen.meshes import unpack_parts
+from datagen.scene_labels import (
+    VALID,
+    executable,
+    fixtures_mesh,
+    physics_verdict,
+    scene_free_mask,
+    scene_mesh,
+    to_world,
+)
+from datagen.scene_sim import drop_objects
+from datagen.shards import Item
+from datagen.stage import ItemContext, Stage, WorkItem
+from datagen.tray import tray_mesh
+from datagen.tsdf import fuse_snapshots, observed_surface
+
+
+def plan(manifest: dict[str, Any], upstream: dict[str, list[str]]) -> list[WorkItem]:
+    """Scene i has clutter level objects_per_scene[i % len]; its objects are drawn in `process`."""
+    p = manifest["scenes"]
+    levels = p["objects_per_scene"]
+    return [
+        WorkItem(key=f"scene_{i:06d}", payload={"num_objects": levels[i % len(levels)]})
+        for i in range(p["num_scenes"])
+    ]
+
+
+def _object(ctx: ItemContext, key: str) -> dict[str, Any]:
+    item = ctx.inputs.get("objects", key)
+    ds, attrs = item["datasets"], item["attrs"]
+    return {
+        "key": key,
+        "vertices": ds["vertices"],
+        "faces": ds["faces"],
+        "parts": unpack_parts(ds["convex_parts/vertices"], ds["convex_parts/offsets"]),
+        "primitive": json.loads(attrs["primitive"]) if attrs["primitive"] else None,
+        "mass": attrs["mass"],
+        "friction": attrs["friction"],
+        "center_mass": np.asarray(attrs["center_mass"]),
+    }
+
+
+def _labels(
+    ctx: ItemContext, objects: dict[str, dict], keys: list[str], poses: np.ndarray
+) -> dict[str, np.ndarray]:
+    """Every kept object's tried pairs in the world, with physics verdict and scene free mask."""
+    p = ctx.params
+    gripper = gripper_named(ctx.manifest["analyze"]["gripper"])
+    fixtures = fixtures_mesh()
+    meshes = [trimesh.Trimesh(objects[k]["vertices"], objects[k]["faces"], process=False) for k in keys]
+    columns: dict[str, list[np.ndarray]] = {name: [] for name in ("pair_object", "pair_index", "p1", "p2")}
+    columns |= {"approach0": [], "physics": [], "scene_free": []}
+    for i, key in enumerate(keys):
+        grasps = ctx.inputs.get("analyze", key)["datasets"]
+        trials = ctx.inputs.get("validate", key)["datasets"]
+        verdict = physics_verdict(len(grasps["width"]), trials["pair"], trials["success"], p["physics_rule"])
+        pairs = np.unique(trials["pair"])
+        rotation = poses[i, :3, :3]
+        p1 = to_world(poses[i], grasps["p1"][pairs])
+        p2 = to_world(poses[i], grasps["p2"][pairs])
+        a0 = grasps["approach0"][pairs].astype(np.float64) @ rotation.T
+        others = [j for j in range(len(keys)) if j != i]
+        others_mesh = scene_mesh([meshes[j] for j in others], poses[others], []) if others else None
+        free = scene_free_mask(gripper, others_mesh, fixtures, p1, p2, a0, grasps["free"][pairs])
+        columns["pair_object"].append(np.full(len(pairs), i, np.int16))
+        columns["pair_index"].append(pairs.astype(np.int32))
+        columns["p1"].append(p1.astype(np.float32))
+        columns["p2"].append(p2.astype(np.float32))
+        columns["approach0"].append(a0.astype(np.float32))
+        columns["physics"].append(verdict[pairs])
+        columns["scene_free"].append(free)
+    out = {name: np.concatenate(values) for name, values in columns.items()}
+    num_approaches = ctx.manifest["analyze"]["num_approaches"]
+    if len(out["p1"]):
+        ok = executable(
+            out["p1"], out["p2"], out["approach0"], num_approaches, np.radians(p["max_approach_angle_deg"])
+        )
+        out["label"] = (out["physics"] == VALID) & (out["scene_free"] & ok).any(axis=1)
+    else:
+        out["scene_free"] = np.zeros((0, num_approaches), bool)
+        out["label"] = np.zeros(0, bool)
+    return out
+
+
+def process(work: WorkItem, ctx: ItemContext) -> Item:
+    p = ctx.params
+    rng = ctx.rng
+    pool = sorted(ctx.inputs.locations["validate"])  # objects whose every stage succeeded
+    drawn = rng.choice(len(pool), min(work.payload["num_objects"], len(pool)), replace=False)
+    objects = {pool[i]: _object(ctx, pool[i]) for i in sorted(drawn)}
+    settle = {**p["settle"], "drop_z": tuple(p["settle"]["drop_z"])}
+    settled = drop_objects([objects[pool[i]] for i in drawn], rng, settle=settle)
+    keys, poses = settled["keys"], settled["poses"]
+
+    fov = jittered_fov(rng, p["fov_deg"], p["fov_jitter_deg"])
+    K = intrinsics(p["width"], p["height"], fov)
+    extrinsics = camera_poses(
+        rng, p["num_views"], radius=tuple(p["camera_radius"]), polar_deg=tuple(p["camera_polar_deg"])
+    )
+    world = scene_mesh(
+        [trimesh.Trimesh(objects[k]["vertices"], objects[k]["faces"], process=False) for k in keys],
+        poses,
+        [tray_mesh()],
+    )
+    depth = render_depth(world, extrinsics, K, p["width"], p["height"])
+    if p["noise"]:
+        depth = kinect_noise(depth, rng, K=K)
+    depth_u2 = depth_to_uint16(depth)
+    # Fuse what is stored, so a user re-fusing the stored depth gets the same volumes.
+    truncation = p["truncation_voxels"] * p["voxel_size"]
+    tsdf, weight = fuse_snapshots(
+        uint16_to_depth(depth_u2),
+        K,
+        extrinsics,
+        tuple(p["snapshot_frames"]),
+        voxel=p["voxel_size"],
+        origin=tuple(p["volume_origin"]),
+        shape=tuple(p["volume_shape"]),
+        truncation=truncation,
+    )
+    labels = _labels(ctx, objects, keys, poses)
+    visible = (
+        np.stack(
+            [
+                observed_surface(t, w, labels["p1"], p["volume_origin"], p["voxel_size"], p["visible_tsdf"])
+                & observed_surface(t, w, labels["p2"], p["volume_origin"], p["voxel_size"], p["visible_tsdf"])
+                for t, w in zip(tsdf, weight, strict=True)
+            ],
+            axis=1,
+        )
+        if len(labels["p1"])
+        else np.zeros((0, len(tsdf)), bool)
+    )
+    datasets = {
+        "object_ids": np.array(keys, dtype="S"),
+        "object_poses": poses,
+        "intrinsics": K,
+        "extrinsics": extrinsics,
+        "depth": depth_u2,
+        "tsdf": tsdf,
+        "weight": weight,
+        "snapshot_frames": np.asarray(p["snapshot_frames"], np.int16),
+        "visible": visible,
+        **labels,
+    }
+    attrs = {
+        "volume_origin": list(map(float, p["volume_origin"])),
+        "voxel_size": p["voxel_size"],
+        "truncation": truncation,
+        "fov_deg": fov,
+        "removed_objects": json.dumps(settled["removed"]),
+        "settle_time": float(settled["settle_time"]),
+        "num_pairs": int(len(labels["label"])),
+        "num_positive": int(labels["label"].sum()),
+    }
+    return {"datasets": datasets, "attrs": attrs}
+
+
+STAGE = Stage(
+    name="scenes",
+    directory="scenes",
+    schema="datagen.scenes",
+    schema_version=1,
+    group="scenes",
+    inputs=("objects", "analyze", "validate"),
+    keyed_inputs=False,
+    plan=plan,
+    process=process,
+)

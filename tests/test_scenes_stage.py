@@ -1,0 +1,89 @@
+"""The scenes stage on a tiny pipeline: layout, label invariants, worker-count independence."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import contents
+
+from datagen.manifest import load_manifest
+from datagen.record import Record
+from datagen.runner import run
+from datagen.scene_labels import VALID
+from datagen.stats import dataset_stats, iter_items
+from datagen.tray import inside_tray
+from datagen.verify import verify_dataset
+
+TINY = """
+[dataset]
+name = "tiny-scenes"
+seed = 3
+
+[objects]
+shard_size = 4
+max_edge = 0.006
+
+[[objects.sets]]
+name = "p"
+builtin = "primitives"
+families = ["cube", "box", "sphere", "cylinder"]
+limit = 6
+
+[analyze]
+num_approaches = 16
+
+[validate]
+max_positives = 4
+negative_fraction = 0.02
+
+[scenes]
+shard_size = 1
+num_scenes = 2
+objects_per_scene = [3, 5]
+num_views = 6
+width = 160
+height = 120
+snapshot_frames = [2, 5]
+"""
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    base = tmp_path_factory.mktemp("scenes")
+    (base / "m.toml").write_text(TINY)
+    manifest = load_manifest(base / "m.toml")
+    run(manifest, base / "j1", jobs=1, progress=False)
+    return base, manifest
+
+
+def test_scenes_verify_and_hold_their_invariants(tiny):
+    base, manifest = tiny
+    out = base / "j1"
+    assert Record.load(out).failed == []
+    assert verify_dataset(out)[1] == []
+    scenes = dict(iter_items(Record.load(out), "scenes"))
+    assert sorted(scenes) == ["scene_000000", "scene_000001"]
+    for item in scenes.values():
+        ds = item["datasets"]
+        kept = len(ds["object_ids"])
+        assert kept + len(json.loads(item["attrs"]["removed_objects"])) in (3, 5)
+        assert inside_tray(ds["object_poses"][:, :3, 3]).all()
+        assert ds["depth"].shape == (6, 120, 160) and ds["tsdf"].shape == (2, 128, 128, 96)
+        np.testing.assert_array_equal(ds["snapshot_frames"], [2, 5])
+        # Fusing more frames never loses an observation.
+        assert (ds["weight"][1] >= ds["weight"][0]).all() and ds["weight"][1].max() <= 5
+        n = len(ds["label"])
+        assert ds["scene_free"].shape == (n, 16) and ds["visible"].shape == (n, 2)
+        # A positive is physics-valid and has an approach free in the scene.
+        assert (ds["physics"][ds["label"]] == VALID).all()
+        assert ds["scene_free"][ds["label"]].any(axis=1).all()
+        assert np.all(np.linalg.norm(ds["p2"] - ds["p1"], axis=1) <= 0.0801)
+    assert "scenes: 2 scenes" in dataset_stats(out)
+
+
+def test_same_scenes_whatever_the_worker_count(tiny):
+    base, manifest = tiny
+    run(manifest, base / "j2", jobs=2, progress=False)
+    assert contents(base / "j1") == contents(base / "j2")
