@@ -6,12 +6,15 @@ import json
 
 import numpy as np
 import pytest
+import trimesh
 from conftest import contents
 
+from datagen.approach import approach_frames, collides_fcl
+from datagen.gripper import load_gripper
 from datagen.manifest import load_manifest
 from datagen.record import Record
 from datagen.runner import run
-from datagen.scene_labels import VALID
+from datagen.scene_labels import VALID, fixtures_mesh, scene_mesh
 from datagen.stats import dataset_stats, iter_items
 from datagen.tray import inside_tray
 from datagen.verify import verify_dataset
@@ -87,3 +90,28 @@ def test_same_scenes_whatever_the_worker_count(tiny):
     base, manifest = tiny
     run(manifest, base / "j2", jobs=2, progress=False)
     assert contents(base / "j1") == contents(base / "j2")
+
+
+def test_stored_scene_mask_agrees_with_python_fcl_on_the_rebuilt_scene(tiny):
+    base, _ = tiny
+    record = Record.load(base / "j1")
+    objects = dict(iter_items(record, "objects"))
+    gripper = load_gripper("panda")
+    checked = 0
+    for _, item in iter_items(record, "scenes"):
+        ds = item["datasets"]
+        meshes = [
+            trimesh.Trimesh(objects[k.decode()]["datasets"]["vertices"], objects[k.decode()]["datasets"]["faces"])
+            for k in ds["object_ids"]
+        ]
+        world = scene_mesh(meshes, ds["object_poses"], [fixtures_mesh()])
+        pair = np.arange(len(ds["p1"]))
+        p1, p2, a0 = (ds[name][pair].astype(np.float64) for name in ("p1", "p2", "approach0"))
+        n, a = ds["scene_free"].shape
+        frames = approach_frames(p1, p2, a0, a).reshape(-1, 4, 4)
+        openings = np.repeat(gripper.opening(np.linalg.norm(p2 - p1, axis=1)), a)
+        hit = collides_fcl(gripper, world.vertices, world.faces, frames, openings).reshape(n, a)
+        assert not (ds["scene_free"] & hit).any()  # nothing stored free collides in the rebuilt scene
+        assert (ds["scene_free"] | hit).mean() > 0.98  # and little is stored colliding that fcl finds free
+        checked += n * a
+    assert checked > 500
