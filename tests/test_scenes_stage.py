@@ -101,7 +101,9 @@ def test_stored_scene_mask_agrees_with_python_fcl_on_the_rebuilt_scene(tiny):
     for _, item in iter_items(record, "scenes"):
         ds = item["datasets"]
         meshes = [
-            trimesh.Trimesh(objects[k.decode()]["datasets"]["vertices"], objects[k.decode()]["datasets"]["faces"])
+            trimesh.Trimesh(
+                objects[k.decode()]["datasets"]["vertices"], objects[k.decode()]["datasets"]["faces"]
+            )
             for k in ds["object_ids"]
         ]
         world = scene_mesh(meshes, ds["object_poses"], [fixtures_mesh()])
