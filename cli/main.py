@@ -113,7 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.set_defaults(func=func)
 
     p = sub.add_parser("bench", help="per-stage throughput on this machine")
-    p.add_argument("stage", choices=["objects", "analyze", "validate"])
+    p.add_argument("stage", choices=["objects", "analyze", "validate", "scenes"])
     p.set_defaults(func=cmd_bench)
     return parser
 

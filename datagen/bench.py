@@ -58,7 +58,92 @@ def bench_validate() -> str:
     return format_benchmark(run_benchmark())
 
 
-BENCHES = {"objects": bench_objects, "analyze": bench_analyze, "validate": bench_validate}
+_SCENE_INPUTS = """
+[dataset]
+name = "bench-scenes"
+seed = 1
+stages = ["objects", "analyze", "validate", "scenes"]
+
+[[objects.sets]]
+name = "p"
+builtin = "primitives"
+limit = 24
+
+[validate]
+max_positives = 16
+negative_fraction = 0.002
+"""
+
+
+def bench_scenes(num_objects: int = 20) -> str:
+    """Seconds per 20-object, 20-view, 4-snapshot scene on one core, split by phase.
+
+    Next to them, in the same run: PyBullet's renderer on the same scene and views (the raw cost of
+    rendering) and the shard size of the scene on disk.
+    """
+    import trimesh
+
+    from datagen.cameras import render_depth_pybullet
+    from datagen.manifest import load_manifest
+    from datagen.runner import run
+    from datagen.scene_labels import scene_mesh
+    from datagen.seeding import item_rng
+    from datagen.shards import write_shard
+    from datagen.stage import Inputs, ItemContext, WorkItem
+    from datagen.stages import get_stage
+    from datagen.stages.scenes import build_scene
+    from datagen.tray import tray_mesh
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "m.toml"
+        path.write_text(_SCENE_INPUTS)
+        manifest = load_manifest(path)
+        started = time.perf_counter()
+        record = run(manifest, Path(tmp) / "d", stages=["objects", "analyze", "validate"], progress=False)
+        inputs_s = time.perf_counter() - started
+        deps = ("objects", "analyze", "validate")
+        inputs = Inputs(
+            directory=record.directory,
+            locations={d: {k: s["path"] for k, s in record.item_locations(d).items()} for d in deps},
+            schemas={d: (get_stage(d).schema, get_stage(d).schema_version) for d in deps},
+        )
+        ctx = ItemContext(manifest["scenes"], manifest, item_rng(1, "scenes", "bench"), inputs)
+        timings: dict[str, float] = {}
+        started = time.perf_counter()
+        item = build_scene(WorkItem("bench", {"num_objects": num_objects}), ctx, timings)
+        total = time.perf_counter() - started
+        ds = item["datasets"]
+        shard = write_shard(Path(tmp) / "scene.h5", group="scenes", items={"bench": item}, attrs={})
+        size_mb = shard.stat().st_size / 1e6
+        meshes = []
+        for key in ds["object_ids"]:
+            obj = inputs.get("objects", key.decode())["datasets"]
+            meshes.append(trimesh.Trimesh(obj["vertices"], obj["faces"], process=False))
+        inputs.close()
+        world = scene_mesh(meshes, ds["object_poses"], [tray_mesh()])
+        height, width = ds["depth"].shape[1:]
+        started = time.perf_counter()
+        render_depth_pybullet(world, ds["extrinsics"], ds["intrinsics"], width, height)
+        pybullet_s = time.perf_counter() - started
+    lines = [
+        f"bench scenes (one core): {len(ds['object_ids'])} objects kept of {num_objects}, "
+        f"{len(ds['extrinsics'])} views {width}x{height}, {len(ds['tsdf'])} snapshots, "
+        f"{len(ds['label'])} pairs",
+        f"  inputs (objects, analyze, validate of 24 primitives) built in {inputs_s:.1f} s",
+        f"  scene total {total:.2f} s: "
+        + ", ".join(f"{phase} {seconds:.2f} s ({seconds / total:.0%})" for phase, seconds in timings.items()),
+        f"  raw PyBullet TinyRenderer on the same scene and views: {pybullet_s:.2f} s",
+        f"  scene shard on disk: {size_mb:.2f} MB",
+    ]
+    return "\n".join(lines)
+
+
+BENCHES = {
+    "objects": bench_objects,
+    "analyze": bench_analyze,
+    "validate": bench_validate,
+    "scenes": bench_scenes,
+}
 
 
 def run_bench(stage: str) -> str:

@@ -70,7 +70,8 @@ def scene_free_mask(
 ) -> np.ndarray:
     """[N,A] bool: approach free of its object (the analysis mask) AND of the rest of the scene.
 
-    `others`: the other objects posed in the world (None if there are none); `fixtures`: tray and
+    `others`: the objects posed in the world (None if there are none; the pair's own object may be
+    among them, which changes nothing because `object_free` holds it already); `fixtures`: tray and
     ground (`fixtures_mesh`). p1, p2, approach0 in the world frame (m). The other objects go
     through `free_mask`, which is exact for object-sized meshes; the fixtures' few large
     triangles go through python-fcl pose by pose, only where every other check left the approach

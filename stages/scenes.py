@@ -9,6 +9,9 @@ pairs into the scene with their physics verdict, scene free mask and visibility.
 from __future__ import annotations
 
 import json
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -74,8 +77,8 @@ def _labels(
     gripper = gripper_named(ctx.manifest["analyze"]["gripper"])
     fixtures = fixtures_mesh()
     meshes = [trimesh.Trimesh(objects[k]["vertices"], objects[k]["faces"], process=False) for k in keys]
-    columns: dict[str, list[np.ndarray]] = {name: [] for name in ("pair_object", "pair_index", "p1", "p2")}
-    columns |= {"approach0": [], "physics": [], "scene_free": []}
+    names = ("pair_object", "pair_index", "p1", "p2", "approach0", "physics", "object_free")
+    columns: dict[str, list[np.ndarray]] = {name: [] for name in names}
     for i, key in enumerate(keys):
         grasps = ctx.inputs.get("analyze", key)["datasets"]
         trials = ctx.inputs.get("validate", key)["datasets"]
@@ -85,37 +88,55 @@ def _labels(
         p1 = to_world(poses[i], grasps["p1"][pairs])
         p2 = to_world(poses[i], grasps["p2"][pairs])
         a0 = grasps["approach0"][pairs].astype(np.float64) @ rotation.T
-        others = [j for j in range(len(keys)) if j != i]
-        others_mesh = scene_mesh([meshes[j] for j in others], poses[others], []) if others else None
-        free = scene_free_mask(gripper, others_mesh, fixtures, p1, p2, a0, grasps["free"][pairs])
         columns["pair_object"].append(np.full(len(pairs), i, np.int16))
         columns["pair_index"].append(pairs.astype(np.int32))
-        columns["p1"].append(p1.astype(np.float32))
-        columns["p2"].append(p2.astype(np.float32))
-        columns["approach0"].append(a0.astype(np.float32))
+        columns["p1"].append(p1)
+        columns["p2"].append(p2)
+        columns["approach0"].append(a0)
         columns["physics"].append(verdict[pairs])
-        columns["scene_free"].append(free)
-    out = {name: np.concatenate(values) for name, values in columns.items()}
+        columns["object_free"].append(grasps["free"][pairs])
     num_approaches = ctx.manifest["analyze"]["num_approaches"]
-    if len(out["p1"]):
-        ok = executable(
-            out["p1"], out["p2"], out["approach0"], num_approaches, np.radians(p["max_approach_angle_deg"])
-        )
-        out["label"] = (out["physics"] == VALID) & (out["scene_free"] & ok).any(axis=1)
-    else:
-        out["scene_free"] = np.zeros((0, num_approaches), bool)
-        out["label"] = np.zeros(0, bool)
+    if not keys:  # every drawn object left the tray
+        columns = {"pair_object": [np.zeros(0, np.int16)], "pair_index": [np.zeros(0, np.int32)]}
+        columns |= {name: [np.zeros((0, 3))] for name in ("p1", "p2", "approach0")}
+        columns |= {"physics": [np.zeros(0, np.int8)], "object_free": [np.zeros((0, num_approaches), bool)]}
+    out = {name: np.concatenate(values) for name, values in columns.items()}
+    # One check of all pairs against all objects: the pair's own object is in the mesh too, which
+    # changes nothing (its analysis mask already holds that object's collisions).
+    objects_mesh = scene_mesh(meshes, poses, []) if meshes else None
+    free = scene_free_mask(
+        gripper, objects_mesh, fixtures, out["p1"], out["p2"], out["approach0"], out.pop("object_free")
+    )
+    max_angle = np.radians(p["max_approach_angle_deg"])
+    ok = executable(out["p1"], out["p2"], out["approach0"], num_approaches, max_angle) if len(free) else free
+    out["scene_free"] = free
+    out["label"] = (out["physics"] == VALID) & (free & ok).any(axis=1)
+    for name in ("p1", "p2", "approach0"):
+        out[name] = out[name].astype(np.float32)
     return out
 
 
+@contextmanager
+def _timed(timings: dict[str, float], phase: str) -> Iterator[None]:
+    start = time.perf_counter()
+    yield
+    timings[phase] = timings.get(phase, 0.0) + time.perf_counter() - start
+
+
 def process(work: WorkItem, ctx: ItemContext) -> Item:
+    return build_scene(work, ctx, {})
+
+
+def build_scene(work: WorkItem, ctx: ItemContext, timings: dict[str, float]) -> Item:
+    """One scene; `timings` receives the seconds spent per phase (settle, render, noise, fuse, labels)."""
     p = ctx.params
     rng = ctx.rng
     pool = sorted(ctx.inputs.locations["validate"])  # objects whose every stage succeeded
     drawn = rng.choice(len(pool), min(work.payload["num_objects"], len(pool)), replace=False)
     objects = {pool[i]: _object(ctx, pool[i]) for i in sorted(drawn)}
     settle = {**p["settle"], "drop_z": tuple(p["settle"]["drop_z"])}
-    settled = drop_objects([objects[pool[i]] for i in drawn], rng, settle=settle)
+    with _timed(timings, "settle"):
+        settled = drop_objects([objects[pool[i]] for i in drawn], rng, settle=settle)
     keys, poses = settled["keys"], settled["poses"]
 
     fov = jittered_fov(rng, p["fov_deg"], p["fov_jitter_deg"])
@@ -128,23 +149,27 @@ def process(work: WorkItem, ctx: ItemContext) -> Item:
         poses,
         [tray_mesh()],
     )
-    depth = render_depth(world, extrinsics, K, p["width"], p["height"])
-    if p["noise"]:
-        depth = kinect_noise(depth, rng, K=K)
-    depth_u2 = depth_to_uint16(depth)
+    with _timed(timings, "render"):
+        depth = render_depth(world, extrinsics, K, p["width"], p["height"])
+    with _timed(timings, "noise"):
+        if p["noise"]:
+            depth = kinect_noise(depth, rng, K=K)
+        depth_u2 = depth_to_uint16(depth)
     # Fuse what is stored, so a user re-fusing the stored depth gets the same volumes.
     truncation = p["truncation_voxels"] * p["voxel_size"]
-    tsdf, weight = fuse_snapshots(
-        uint16_to_depth(depth_u2),
-        K,
-        extrinsics,
-        tuple(p["snapshot_frames"]),
-        voxel=p["voxel_size"],
-        origin=tuple(p["volume_origin"]),
-        shape=tuple(p["volume_shape"]),
-        truncation=truncation,
-    )
-    labels = _labels(ctx, objects, keys, poses)
+    with _timed(timings, "fuse"):
+        tsdf, weight = fuse_snapshots(
+            uint16_to_depth(depth_u2),
+            K,
+            extrinsics,
+            tuple(p["snapshot_frames"]),
+            voxel=p["voxel_size"],
+            origin=tuple(p["volume_origin"]),
+            shape=tuple(p["volume_shape"]),
+            truncation=truncation,
+        )
+    with _timed(timings, "labels"):
+        labels = _labels(ctx, objects, keys, poses)
     visible = (
         np.stack(
             [
