@@ -14,6 +14,13 @@ class ItemError(DatagenError):
     """One work item cannot be produced; the message says why (and names the file if any)."""
 
 
+class SkippedItem(DatagenError):
+    """A work item deliberately produces nothing (e.g. a snapshot with too few samples); not a failure.
+
+    The runner lists it under its shard's `skipped` with the message as the reason.
+    """
+
+
 class ManifestError(DatagenError):
     """A manifest is invalid; the message names the file, the key and what was expected."""
 

@@ -23,7 +23,7 @@ import joblib
 from tqdm import tqdm
 
 import datagen
-from datagen.errors import ItemError, ManifestError
+from datagen.errors import ItemError, ManifestError, SkippedItem
 from datagen.manifest import canonical_json, manifest_hash
 from datagen.record import Record
 from datagen.seeding import item_rng
@@ -66,6 +66,7 @@ def run_shard(task: ShardTask) -> dict[str, Any]:
     started = time.perf_counter()
     items: dict[str, Item] = {}
     failed = []
+    skipped: dict[str, str] = {}
     try:
         for work in task.items:
             ctx = ItemContext(
@@ -73,6 +74,8 @@ def run_shard(task: ShardTask) -> dict[str, Any]:
             )
             try:
                 items[work.key] = stage.process(work, ctx)
+            except SkippedItem as exc:
+                skipped[work.key] = str(exc)
             except ItemError as exc:
                 failed.append({"stage": stage.name, "key": work.key, "shard": task.index, "reason": str(exc)})
             except Exception as exc:  # a bug or a library failure: keep the run going, keep the evidence
@@ -102,6 +105,8 @@ def run_shard(task: ShardTask) -> dict[str, Any]:
         "content_hash": content_hash(path),
         "seconds": round(time.perf_counter() - started, 3),
     }
+    if skipped:
+        entry["skipped"] = skipped
     return {"entry": entry, "failed": failed}
 
 
@@ -166,6 +171,10 @@ def run(
     ordered = [get_stage(s) for s in manifest["dataset"]["stages"] if s in wanted]
     record = Record.open(out, manifest)
     remove_temporaries(out)
+    for stage in ordered:
+        if stage.record_extra is not None:
+            record.extra.update(stage.record_extra(manifest, planned[stage.name]))
+    record.save()
     with _backend(backend, scheduler):
         for stage in ordered:
             _run_stage(stage, planned, record, jobs, retry_failed, progress)
@@ -230,7 +239,7 @@ def _run_stage(
         )
     skipped = len(items) - sum(len(groups[i]) for i in pending)
     started = time.perf_counter()
-    n_ok = n_failed = 0
+    n_ok = n_failed = n_skipped = 0
     bar = tqdm(
         total=len(items), initial=skipped, desc=stage.name, unit="item", disable=not progress, leave=True
     )
@@ -243,15 +252,16 @@ def _run_stage(
                 record.finish_shard(result["entry"], result["failed"])
                 n_ok += len(result["entry"]["items"])
                 n_failed += len(result["failed"])
-                bar.update(len(result["entry"]["items"]) + len(result["failed"]))
+                n_skipped += len(result["entry"].get("skipped", {}))
+                bar.update(len(groups[result["entry"]["index"]]))
     finally:
         bar.close()
     seconds = time.perf_counter() - started
-    rate = (n_ok + n_failed) / seconds if seconds > 0 and tasks else 0.0
+    rate = (n_ok + n_failed + n_skipped) / seconds if seconds > 0 and tasks else 0.0
     total_failed = len(record.stage_failed(stage.name))
     print(
         f"{stage.name}: {len(items)} items in {len(groups)} shards; ran {len(tasks)} shards "
-        f"({n_ok} ok, {n_failed} failed) in {seconds:.1f} s ({rate:.2f} items/s); "
+        f"({n_ok} ok, {n_failed} failed, {n_skipped} skipped) in {seconds:.1f} s ({rate:.2f} items/s); "
         f"{skipped} items already done; {total_failed} failed in total",
         flush=True,
     )

@@ -74,7 +74,8 @@ class Stage:
     key (else an item may read any input item, e.g. a scene draws from all objects);
     plan(manifest, upstream) -> work items, where `upstream[stage]` is the planned key list of each
     input stage; process(item, ctx) -> Item;
-    shard_attrs(manifest) -> extra root attributes (thresholds, gripper name, ...).
+    shard_attrs(manifest) -> extra root attributes (thresholds, gripper name, ...);
+    record_extra(manifest, items) -> entries the record keeps for the stage (e.g. the splits).
     """
 
     name: str
@@ -87,6 +88,7 @@ class Stage:
     process: Callable[[WorkItem, ItemContext], Item]
     shard_attrs: Callable[[dict[str, Any]], dict[str, Any]] = lambda manifest: {}
     keyed_inputs: bool = True
+    record_extra: Callable[[dict[str, Any], list[WorkItem]], dict[str, Any]] | None = None
 
     def params(self, manifest: dict[str, Any]) -> dict[str, Any]:
         return manifest[self.name]

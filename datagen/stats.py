@@ -171,11 +171,34 @@ def scenes_stats(record: Record) -> list[str]:
     return lines
 
 
+def mine_stats(record: Record) -> list[str]:
+    """Pairs per pattern, per snapshot (frames fused), per clutter level and per split; skipped snapshots."""
+    names = ("positive", "physics neg", "scene neg", "rematched")
+    tables: dict[str, dict[object, np.ndarray]] = {"frames": {}, "objects": {}, "split": {}}
+    samples = 0
+    for _, item in iter_items(record, "mine"):
+        counts = np.bincount(item["datasets"]["pattern"], minlength=4)[:4]
+        samples += 1
+        for table, value in (("frames", "snapshot_frames"), ("objects", "num_objects"), ("split", "split")):
+            key = item["attrs"][value]
+            tables[table][key] = tables[table].get(key, np.zeros(4, int)) + counts
+    skipped = sum(len(e.get("skipped", {})) for e in record.stage_shards("mine"))
+    lines = [f"mine: {samples} samples, {skipped} snapshots skipped (too few positives or negatives)"]
+    for table, title in (("frames", "frames fused"), ("objects", "objects in scene"), ("split", "split")):
+        lines.append(f"  {title:16s} " + " ".join(f"{n:>12s}" for n in names))
+        for key, counts in sorted(tables[table].items(), key=lambda kv: str(kv[0])):
+            lines.append(f"  {str(key):16s} " + " ".join(f"{c:12d}" for c in counts))
+    splits = record.extra.get("splits", {})
+    lines.append("  scenes per split: " + ", ".join(f"{k} {len(v)}" for k, v in splits.items()))
+    return lines
+
+
 STATS: dict[str, Callable[[Record], list[str]]] = {
     "objects": objects_stats,
     "analyze": analyze_stats,
     "validate": validate_stats,
     "scenes": scenes_stats,
+    "mine": mine_stats,
 }
 
 

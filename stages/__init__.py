@@ -7,7 +7,7 @@ from importlib import import_module
 from datagen.stage import Stage
 
 # Pipeline order; a stage reads only stages before it.
-STAGE_NAMES = ("objects", "analyze", "validate", "scenes")
+STAGE_NAMES = ("objects", "analyze", "validate", "scenes", "mine")
 
 
 def get_stage(name: str) -> Stage:

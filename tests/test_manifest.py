@@ -38,7 +38,7 @@ def test_defaults_are_filled(tmp_path):
         "name": "t",
         "version": "1",
         "seed": 5,
-        "stages": ["objects", "analyze", "validate", "scenes"],
+        "stages": ["objects", "analyze", "validate", "scenes", "mine"],
     }
     assert m["objects"]["max_edge"] == 0.003 and m["objects"]["density"] == 150.0
     assert m["objects"]["sets"][0]["limit"] == 0 and m["objects"]["sets"][0]["scale"] == 1.0

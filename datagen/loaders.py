@@ -1,0 +1,109 @@
+"""Reading training samples (`samples` shards) from any training code: numpy, or PyTorch if installed."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from datagen.record import Record
+from datagen.shards import ShardReader
+
+SAMPLES = ("datagen.samples", 1)
+
+
+def sample_index(directory: Path, split: str | None = None) -> list[tuple[Path, str]]:
+    """(shard path, sample key) of every sample of the dataset (or of one split), in record order."""
+    record = Record.load(directory)
+    scenes = set(record.extra["splits"][split]) if split else None
+    out = []
+    for entry in sorted(record.stage_shards("mine"), key=lambda e: e["index"]):
+        for key in entry["items"]:
+            if scenes is None or key.rsplit(".s", 1)[0] in scenes:
+                out.append((record.directory / entry["path"], key))
+    return out
+
+
+def iter_samples(directory: Path, split: str | None = None) -> Iterator[tuple[str, dict[str, Any]]]:
+    """(key, sample) pairs; a sample holds the arrays of the samples layout plus its attributes."""
+    reader: ShardReader | None = None
+    try:
+        for path, key in sample_index(directory, split):
+            if reader is None or reader.path != path:
+                if reader is not None:
+                    reader.close()
+                reader = ShardReader(path, *SAMPLES)
+            item = reader[key]
+            yield key, {**item["datasets"], **item["attrs"]}
+    finally:
+        if reader is not None:
+            reader.close()
+
+
+def balanced_pairs(
+    label: np.ndarray, num_pairs: int, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """(index [num_pairs], mask [num_pairs] bool): up to num_pairs/2 positives, negatives for the rest.
+
+    Drawn without replacement; where a sample has too few pairs the tail is padded with index 0
+    and mask False, so batches keep a fixed size and the loss ignores the padding.
+    """
+    positives, negatives = np.flatnonzero(label), np.flatnonzero(~label)
+    n_pos = min(num_pairs // 2, len(positives))
+    n_neg = min(num_pairs - n_pos, len(negatives))
+    chosen = np.concatenate(
+        [rng.choice(positives, n_pos, replace=False), rng.choice(negatives, n_neg, replace=False)]
+    ).astype(np.int64)
+    index = np.zeros(num_pairs, np.int64)
+    mask = np.zeros(num_pairs, bool)
+    index[: len(chosen)] = chosen
+    mask[: len(chosen)] = True
+    return index, mask
+
+
+def training_item(sample: dict[str, Any], num_pairs: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """A fixed-size training item: volume [1,X,Y,Z] f4, contacts (voxel coordinates), label, pattern, mask."""
+    index, mask = balanced_pairs(sample["label"], num_pairs, rng)
+    return {
+        "tsdf": sample["tsdf"].astype(np.float32)[None],
+        "p1_voxel": sample["p1_voxel"][index],
+        "p2_voxel": sample["p2_voxel"][index],
+        "label": sample["label"][index] & mask,
+        "pattern": sample["pattern"][index],
+        "mask": mask,
+    }
+
+
+def torch_dataset(directory: Path, split: str | None = "train", num_pairs: int = 512, seed: int = 0) -> Any:
+    """A `torch.utils.data.Dataset` of `training_item`s (needs `pip install datagen[train]`).
+
+    Item i of epoch e draws its pairs from SeedSequence(seed, i, e); call `set_epoch(e)` per epoch.
+    """
+    import torch
+    from torch.utils.data import Dataset
+
+    class SampleDataset(Dataset):
+        def __init__(self) -> None:
+            self.index = sample_index(directory, split)
+            self.epoch = 0
+
+        def set_epoch(self, epoch: int) -> None:
+            self.epoch = epoch
+
+        def __len__(self) -> int:
+            return len(self.index)
+
+        def __getitem__(self, i: int) -> dict[str, Any]:
+            path, key = self.index[i]
+            with ShardReader(path, *SAMPLES) as reader:
+                item = reader[key]
+            rng = np.random.default_rng([seed, i, self.epoch])
+            sample = {**item["datasets"], **item["attrs"]}
+            return {
+                name: torch.from_numpy(np.ascontiguousarray(v))
+                for name, v in training_item(sample, num_pairs, rng).items()
+            }
+
+    return SampleDataset()

@@ -1,0 +1,165 @@
+"""mine stage (paper §4 negatives, DESIGN.md §6.5): self-contained training samples per snapshot.
+
+One item per (scene, snapshot), from the pairs visible in that snapshot: positives (pattern 0);
+pattern 1, pairs that failed in physics; pattern 2, pairs valid in physics whose every approach
+collides in the scene or is not executable; pattern 3, positives whose second contacts are
+permuted within the same object, kept when the new grasp vector is more than `rematch_angle_deg`
+from the original and the new width fits the gripper.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from datagen.stages.analyze import gripper_named
+
+from datagen.errors import SkippedItem
+from datagen.scene_labels import VALID
+from datagen.shards import Item
+from datagen.splits import scene_split
+from datagen.stage import ItemContext, Stage, WorkItem
+
+POSITIVE, PHYSICS_NEGATIVE, SCENE_NEGATIVE, REMATCHED_NEGATIVE = 0, 1, 2, 3
+
+
+def plan(manifest: dict[str, Any], upstream: dict[str, list[str]]) -> list[WorkItem]:
+    """Item '<scene id>.s<k>' for snapshot k of every scene."""
+    snapshots = len(manifest["scenes"]["snapshot_frames"])
+    return [
+        WorkItem(key=f"{scene}.s{k}", payload={"scene": scene, "snapshot": k})
+        for scene in upstream["scenes"]
+        for k in range(snapshots)
+    ]
+
+
+def splits(manifest: dict[str, Any], items: list[WorkItem]) -> dict[str, Any]:
+    """The record's `splits`: scene ids per split."""
+    p = manifest["mine"]
+    out: dict[str, list[str]] = {"train": [], "val": [], "test": []}
+    for scene in sorted({w.payload["scene"] for w in items}):
+        out[scene_split(scene, p["split"], manifest["dataset"]["seed"])].append(scene)
+    return {"splits": out}
+
+
+def rematch(
+    p1: np.ndarray,
+    p2: np.ndarray,
+    group: np.ndarray,
+    rng: np.random.Generator,
+    min_angle: float,
+    max_width: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pattern-3 candidates (indices i, j): pair (p1[i], p2[j]) with j a permutation of i within each group.
+
+    Kept when the new grasp vector is more than `min_angle` (rad) from pair i's and 0 < width ≤ max_width.
+    """
+    first, second = [], []
+    for g in np.unique(group):
+        members = np.flatnonzero(group == g)
+        if len(members) < 2:
+            continue
+        first.append(members)
+        second.append(rng.permutation(members))
+    if not first:
+        return np.zeros(0, int), np.zeros(0, int)
+    i, j = np.concatenate(first), np.concatenate(second)
+    old = p2[i] - p1[i]
+    new = p2[j] - p1[i]
+    width = np.linalg.norm(new, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cos = np.einsum("ij,ij->i", old, new) / (np.linalg.norm(old, axis=1) * width)
+    keep = (width > 0) & (width <= max_width) & (np.arccos(np.clip(cos, -1, 1)) > min_angle)
+    return i[keep], j[keep]
+
+
+def _take(indices: np.ndarray, count: int, rng: np.random.Generator) -> np.ndarray:
+    if len(indices) <= count:
+        return indices
+    return np.sort(rng.choice(indices, count, replace=False))
+
+
+def process(work: WorkItem, ctx: ItemContext) -> Item:
+    p = ctx.params
+    rng = ctx.rng
+    scene_id, k = work.payload["scene"], work.payload["snapshot"]
+    scene = ctx.inputs.get("scenes", scene_id)
+    ds, attrs = scene["datasets"], scene["attrs"]
+    visible = ds["visible"][:, k]
+    label, physics = ds["label"], ds["physics"]
+    positives = _take(np.flatnonzero(visible & label), p["max_positives"], rng)
+    pools = {
+        PHYSICS_NEGATIVE: np.flatnonzero(visible & (physics != VALID)),
+        SCENE_NEGATIVE: np.flatnonzero(visible & (physics == VALID) & ~label),
+    }
+    max_width = gripper_named(ctx.manifest["analyze"]["gripper"]).max_opening
+    i, j = rematch(
+        ds["p1"][positives],
+        ds["p2"][positives],
+        ds["pair_object"][positives],
+        rng,
+        np.radians(p["rematch_angle_deg"]),
+        max_width,
+    )
+    chosen_p1, chosen_p2, patterns = (
+        [ds["p1"][positives]],
+        [ds["p2"][positives]],
+        [np.zeros(len(positives), np.uint8)],
+    )
+    for pattern, ratio in zip(
+        (PHYSICS_NEGATIVE, SCENE_NEGATIVE, REMATCHED_NEGATIVE), p["pattern_ratios"], strict=True
+    ):
+        want = int(round(ratio * len(positives)))
+        if pattern == REMATCHED_NEGATIVE:
+            picked = _take(np.arange(len(i)), want, rng)
+            a, b = ds["p1"][positives][i[picked]], ds["p2"][positives][j[picked]]
+        else:
+            picked = _take(pools[pattern], want, rng)
+            a, b = ds["p1"][picked], ds["p2"][picked]
+        chosen_p1.append(a)
+        chosen_p2.append(b)
+        patterns.append(np.full(len(a), pattern, np.uint8))
+    pattern = np.concatenate(patterns)
+    n_pos, n_neg = int((pattern == POSITIVE).sum()), int((pattern != POSITIVE).sum())
+    if n_pos < p["min_positives"] or n_neg < p["min_negatives"]:
+        raise SkippedItem(
+            f"{n_pos} positives, {n_neg} negatives (need {p['min_positives']} and {p['min_negatives']})"
+        )
+    p1, p2 = np.concatenate(chosen_p1), np.concatenate(chosen_p2)
+    origin = np.asarray(attrs["volume_origin"], dtype=np.float64)
+    voxel = float(attrs["voxel_size"])
+    return {
+        "datasets": {
+            "tsdf": ds["tsdf"][k],
+            "p1": p1.astype(np.float32),
+            "p2": p2.astype(np.float32),
+            # Continuous voxel coordinates: voxel (i, j, k) has its centre at integer (i, j, k).
+            "p1_voxel": ((p1 - origin) / voxel - 0.5).astype(np.float32),
+            "p2_voxel": ((p2 - origin) / voxel - 0.5).astype(np.float32),
+            "label": pattern == POSITIVE,
+            "pattern": pattern,
+        },
+        "attrs": {
+            "scene_id": scene_id,
+            "snapshot": k,
+            "snapshot_frames": int(ds["snapshot_frames"][k]),
+            "num_objects": int(len(ds["object_ids"])),
+            "split": scene_split(scene_id, p["split"], ctx.manifest["dataset"]["seed"]),
+            "volume_origin": origin.tolist(),
+            "voxel_size": voxel,
+        },
+    }
+
+
+STAGE = Stage(
+    name="mine",
+    directory="samples",
+    schema="datagen.samples",
+    schema_version=1,
+    group="samples",
+    inputs=("scenes",),
+    keyed_inputs=False,
+    plan=plan,
+    process=process,
+    record_extra=splits,
+)

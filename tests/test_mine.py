@@ -1,0 +1,137 @@
+"""Negative mining, splits and loaders on a synthetic scene shard written through the real shard I/O."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from datagen.stages.mine import POSITIVE, REMATCHED_NEGATIVE, process, rematch
+
+from datagen.errors import SkippedItem
+from datagen.loaders import balanced_pairs, training_item
+from datagen.manifest import load_manifest
+from datagen.shards import ShardReader, write_shard
+from datagen.splits import scene_split
+from datagen.stage import Inputs, ItemContext, WorkItem
+
+REPO = Path(__file__).resolve().parent.parent
+ORIGIN = np.array([-0.192, -0.192, 0.009])
+
+
+def _scene(rng: np.random.Generator, n_pos: int, n_phys: int, n_scene: int) -> dict:
+    n = n_pos + n_phys + n_scene
+    p1 = rng.uniform(-0.1, 0.1, (n, 3)) + [0, 0, 0.1]
+    g = rng.normal(size=(n, 3))
+    g /= np.linalg.norm(g, axis=1, keepdims=True)
+    p2 = p1 + 0.04 * g
+    physics = np.r_[np.ones(n_pos), np.zeros(n_phys), np.ones(n_scene)].astype(np.int8)
+    label = np.r_[np.ones(n_pos, bool), np.zeros(n_phys + n_scene, bool)]
+    return {
+        "datasets": {
+            "object_ids": np.array([b"a", b"b"]),
+            "snapshot_frames": np.array([5, 19], np.int16),
+            "tsdf": np.ones((2, 8, 8, 6), np.float16),
+            "p1": p1.astype(np.float32),
+            "p2": p2.astype(np.float32),
+            "pair_object": (np.arange(n) % 2).astype(np.int16),
+            "physics": physics,
+            "label": label,
+            "visible": np.ones((n, 2), bool),
+        },
+        "attrs": {"volume_origin": ORIGIN.tolist(), "voxel_size": 0.003},
+    }
+
+
+@pytest.fixture
+def ctx(tmp_path):
+    manifest = load_manifest(REPO / "manifests" / "quickstart.toml")
+    rng = np.random.default_rng(0)
+    scenes = {"scene_a": _scene(rng, 20, 50, 50), "scene_empty": _scene(rng, 0, 10, 10)}
+    write_shard(
+        tmp_path / "scenes" / "s.h5",
+        group="scenes",
+        items=scenes,
+        attrs={"schema": "datagen.scenes", "schema_version": 1},
+    )
+    inputs = Inputs(
+        tmp_path, {"scenes": {k: "scenes/s.h5" for k in scenes}}, {"scenes": ("datagen.scenes", 1)}
+    )
+    yield lambda: ItemContext(manifest["mine"], manifest, np.random.default_rng(1), inputs)
+    inputs.close()
+
+
+def test_patterns_follow_the_configured_ratios(ctx):
+    c = ctx()
+    item = process(WorkItem("scene_a.s1", {"scene": "scene_a", "snapshot": 1}), c)
+    pattern = item["datasets"]["pattern"]
+    counts = np.bincount(pattern, minlength=4)
+    ratios = c.params["pattern_ratios"]
+    assert counts[POSITIVE] == 20
+    assert counts[1] == round(ratios[0] * 20) and counts[2] == round(ratios[1] * 20)
+    assert 0 < counts[REMATCHED_NEGATIVE] <= round(ratios[2] * 20)
+    np.testing.assert_array_equal(item["datasets"]["label"], pattern == POSITIVE)
+    ds = item["datasets"]
+    np.testing.assert_allclose(ds["p1_voxel"], (ds["p1"] - ORIGIN) / 0.003 - 0.5, atol=1e-3)
+    assert item["attrs"]["snapshot_frames"] == 19 and item["attrs"]["scene_id"] == "scene_a"
+
+
+def test_snapshot_without_positives_is_skipped(ctx):
+    with pytest.raises(SkippedItem, match="0 positives"):
+        process(WorkItem("scene_empty.s0", {"scene": "scene_empty", "snapshot": 0}), ctx())
+
+
+def test_rematched_pairs_obey_the_17_degree_rule():
+    rng = np.random.default_rng(3)
+    p1 = rng.uniform(-0.03, 0.03, (60, 3))
+    p2 = p1 + rng.normal(scale=0.02, size=(60, 3))
+    group = np.arange(60) % 3
+    i, j = rematch(p1, p2, group, rng, np.radians(17), 0.08)
+    assert len(i) > 10 and (group[i] == group[j]).all()
+    old, new = p2[i] - p1[i], p2[j] - p1[i]
+    cos = np.einsum("ij,ij->i", old, new) / np.linalg.norm(old, axis=1) / np.linalg.norm(new, axis=1)
+    assert (np.degrees(np.arccos(np.clip(cos, -1, 1))) > 17).all()
+    assert (np.linalg.norm(new, axis=1) <= 0.08).all()
+    # Parallel re-matches (a pair with itself) never pass.
+    assert not rematch(p1[:1].repeat(2, 0), p2[:1].repeat(2, 0), np.zeros(2), rng, np.radians(17), 0.08)[
+        0
+    ].size
+
+
+def test_splits_are_by_scene_disjoint_and_deterministic():
+    ids = [f"scene_{i:06d}" for i in range(600)]
+    splits = [scene_split(s, [0.8, 0.1, 0.1], 7) for s in ids]
+    assert splits == [scene_split(s, [0.8, 0.1, 0.1], 7) for s in ids]
+    shares = {name: splits.count(name) / len(ids) for name in ("train", "val", "test")}
+    assert abs(shares["train"] - 0.8) < 0.05 and abs(shares["val"] - 0.1) < 0.04
+    assert splits != [scene_split(s, [0.8, 0.1, 0.1], 8) for s in ids]
+
+
+def test_balanced_draw_and_padding_mask():
+    label = np.r_[np.ones(10, bool), np.zeros(100, bool)]
+    index, mask = balanced_pairs(label, 64, np.random.default_rng(0))
+    assert mask.all() and label[index].sum() == 10 and len(set(index)) == 64
+    index, mask = balanced_pairs(np.r_[np.ones(3, bool), np.zeros(2, bool)], 8, np.random.default_rng(0))
+    assert mask.sum() == 5 and not mask[5:].any() and sorted(index[:5]) == [0, 1, 2, 3, 4]
+    sample = {"tsdf": np.zeros((4, 4, 4), np.float16), "label": label, "pattern": (~label).astype(np.uint8)}
+    sample |= {"p1_voxel": np.zeros((110, 3), np.float32), "p2_voxel": np.zeros((110, 3), np.float32)}
+    item = training_item(sample, 32, np.random.default_rng(1))
+    assert item["tsdf"].shape == (1, 4, 4, 4) and item["label"].sum() == 10 and item["mask"].all()
+
+
+def test_readme_h5py_snippet_runs_on_a_samples_shard(ctx, tmp_path, capsys):
+    item = process(WorkItem("scene_a.s1", {"scene": "scene_a", "snapshot": 1}), ctx())
+    path = tmp_path / "data" / "quickstart" / "samples" / "mine-00000.h5"
+    write_shard(
+        path,
+        group="samples",
+        items={"scene_a.s1": item},
+        attrs={"schema": "datagen.samples", "schema_version": 1},
+    )
+    with ShardReader(path, "datagen.samples", 1) as shard:
+        assert shard.keys() == ["scene_a.s1"]
+    readme = (REPO / "README.md").read_text()
+    snippet = re.search(r"```python\n(.*?samples/mine-00000\.h5.*?)```", readme, re.S).group(1)
+    exec(compile(snippet.replace('"data/', f'"{tmp_path}/data/'), "README", "exec"), {})
+    assert "scene_a.s1" in capsys.readouterr().out
