@@ -89,6 +89,21 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_show(args: argparse.Namespace) -> int:
+    from datagen.show import show
+
+    for path in show(args.dir, args.out, objects=args.objects, scenes=args.scenes):
+        print(path)
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from datagen.show import export_glb
+
+    print(export_glb(args.dir, args.scene, args.glb))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="datagen", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -111,6 +126,21 @@ def build_parser() -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=text)
         p.add_argument("dir", type=Path)
         p.set_defaults(func=func)
+
+    p = sub.add_parser(
+        "show", help="PNG previews: objects with their pairs, scenes with depth, TSDF and pairs"
+    )
+    p.add_argument("dir", type=Path)
+    p.add_argument("--out", type=Path, required=True, help="folder for the PNGs")
+    p.add_argument("--objects", type=int, default=4)
+    p.add_argument("--scenes", type=int, default=2)
+    p.set_defaults(func=cmd_show)
+
+    p = sub.add_parser("export", help="write a scene with its pairs as .glb for any 3D viewer")
+    p.add_argument("dir", type=Path)
+    p.add_argument("scene", help="scene id, e.g. scene_000000")
+    p.add_argument("--glb", type=Path, required=True)
+    p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("bench", help="per-stage throughput on this machine")
     p.add_argument("stage", choices=["objects", "analyze", "validate", "scenes"])

@@ -135,3 +135,23 @@ def test_readme_h5py_snippet_runs_on_a_samples_shard(ctx, tmp_path, capsys):
     snippet = re.search(r"```python\n(.*?samples/mine-00000\.h5.*?)```", readme, re.S).group(1)
     exec(compile(snippet.replace('"data/', f'"{tmp_path}/data/'), "README", "exec"), {})
     assert "scene_a.s1" in capsys.readouterr().out
+
+
+def test_torch_dataset_yields_fixed_size_balanced_items(ctx, tmp_path):
+    torch = pytest.importorskip("torch")
+    from datagen.loaders import torch_dataset
+    from datagen.record import Record
+
+    item = process(WorkItem("scene_a.s1", {"scene": "scene_a", "snapshot": 1}), ctx())
+    out = tmp_path / "d"
+    attrs = {"schema": "datagen.samples", "schema_version": 1}
+    write_shard(out / "samples" / "mine-00000.h5", group="samples", items={"scene_a.s1": item}, attrs=attrs)
+    record = Record(directory=out, manifest=ctx().manifest)
+    record.shards = [{"stage": "mine", "index": 0, "path": "samples/mine-00000.h5", "items": ["scene_a.s1"]}]
+    record.extra["splits"] = {"train": ["scene_a"], "val": [], "test": []}
+    record.save()
+    dataset = torch_dataset(out, "train", num_pairs=32)
+    assert len(dataset) == 1 and len(torch_dataset(out, "val")) == 0
+    batch = next(iter(torch.utils.data.DataLoader(dataset, batch_size=1)))
+    assert batch["tsdf"].shape == (1, 1, 8, 8, 6) and batch["p1_voxel"].shape == (1, 32, 3)
+    assert int(batch["label"].sum()) == 16 and bool(batch["mask"].all())
