@@ -85,7 +85,7 @@ def cmd_stats(args: argparse.Namespace) -> int:
 def cmd_bench(args: argparse.Namespace) -> int:
     from datagen.bench import run_bench
 
-    print(run_bench(args.stage))
+    print(run_bench(args.stage, directory=args.dir))
     return 0
 
 
@@ -143,7 +143,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("bench", help="per-stage throughput on this machine")
-    p.add_argument("stage", choices=["objects", "analyze", "validate", "scenes"])
+    p.add_argument("stage", choices=["objects", "analyze", "validate", "scenes", "loader"])
+    p.add_argument("--dir", default="data/quickstart", help="dataset for `bench loader`")
     p.set_defaults(func=cmd_bench)
     return parser
 

@@ -138,13 +138,45 @@ def bench_scenes(num_objects: int = 20) -> str:
     return "\n".join(lines)
 
 
+def bench_loader(directory: str = "data/quickstart", num_pairs: int = 512, repeat: int = 5) -> str:
+    """Training items/s from a dataset's samples shards on one core, next to the raw h5py read of the TSDF."""
+    import h5py
+    import numpy as np
+
+    from datagen.loaders import iter_samples, sample_index, training_item
+
+    index = sample_index(Path(directory))
+    if not index:
+        return f"bench loader: no samples under {directory}; run the quickstart first"
+    rng = np.random.default_rng(0)
+    started = time.perf_counter()
+    count = 0
+    for _ in range(repeat):
+        for _, sample in iter_samples(Path(directory)):
+            training_item(sample, num_pairs, rng)
+            count += 1
+    loader_s = time.perf_counter() - started
+    started = time.perf_counter()
+    for _ in range(repeat):
+        for path, key in index:
+            with h5py.File(path) as f:
+                f["samples"][key]["tsdf"][()]
+    raw_s = time.perf_counter() - started
+    return (
+        f"bench loader ({directory}, one core): {count / loader_s:.0f} items/s "
+        f"({count} items, {num_pairs} pairs each); "
+        f"raw h5py read of the TSDF alone: {count / raw_s:.0f} items/s"
+    )
+
+
 BENCHES = {
     "objects": bench_objects,
     "analyze": bench_analyze,
     "validate": bench_validate,
     "scenes": bench_scenes,
+    "loader": bench_loader,
 }
 
 
-def run_bench(stage: str) -> str:
-    return BENCHES[stage]()
+def run_bench(stage: str, directory: str = "data/quickstart") -> str:
+    return bench_loader(directory) if stage == "loader" else BENCHES[stage]()

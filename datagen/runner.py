@@ -95,7 +95,9 @@ def run_shard(task: ShardTask) -> dict[str, Any]:
         "params": canonical_json(params),
         **stage.shard_attrs(manifest),
     }
-    path = write_shard(directory / rel, group=stage.group, items=items, attrs=attrs)
+    path = write_shard(
+        directory / rel, group=stage.group, items=items, attrs=attrs, compression=stage.compression
+    )
     entry = {
         "stage": stage.name,
         "index": task.index,

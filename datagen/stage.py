@@ -75,7 +75,8 @@ class Stage:
     plan(manifest, upstream) -> work items, where `upstream[stage]` is the planned key list of each
     input stage; process(item, ctx) -> Item;
     shard_attrs(manifest) -> extra root attributes (thresholds, gripper name, ...);
-    record_extra(manifest, items) -> entries the record keeps for the stage (e.g. the splits).
+    record_extra(manifest, items) -> entries the record keeps for the stage (e.g. the splits);
+    compression: of its big arrays, 'gzip' (small files) or 'lzf' (fast reads, for training data).
     """
 
     name: str
@@ -88,6 +89,7 @@ class Stage:
     process: Callable[[WorkItem, ItemContext], Item]
     shard_attrs: Callable[[dict[str, Any]], dict[str, Any]] = lambda manifest: {}
     keyed_inputs: bool = True
+    compression: str = "gzip"
     record_extra: Callable[[dict[str, Any], list[WorkItem]], dict[str, Any]] | None = None
 
     def params(self, manifest: dict[str, Any]) -> dict[str, Any]:

@@ -159,6 +159,7 @@ STAGE = Stage(
     group="samples",
     inputs=("scenes",),
     keyed_inputs=False,
+    compression="lzf",  # training reads every sample every epoch: decompression speed beats size
     plan=plan,
     process=process,
     record_extra=splits,
