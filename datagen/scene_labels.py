@@ -9,12 +9,14 @@ positive when it is physics-valid and some approach is free in the scene and exe
 
 from __future__ import annotations
 
+from functools import cache
+
 import numpy as np
 import trimesh
 
 from datagen.approach import approach_vector, approach_vectors, collides_fcl, free_mask
 from datagen.gripper import Gripper, grasp_frame
-from datagen.tray import tray_mesh
+from datagen.tray import BASE_HALF, FLOOR_Z, WALL_ANGLE, tray_mesh
 
 # Physics verdicts of a pair.
 UNTRIED, INVALID, VALID = -1, 0, 1
@@ -42,6 +44,7 @@ def ground_mesh(thickness: float = 0.01) -> trimesh.Trimesh:
     return box
 
 
+@cache
 def fixtures_mesh() -> trimesh.Trimesh:
     """The tray and the ground slab under it, world frame: the scene's static geometry."""
     return trimesh.util.concatenate([tray_mesh(), ground_mesh()])
@@ -59,10 +62,39 @@ def to_world(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
     return np.asarray(points, dtype=np.float64) @ pose[:3, :3].T + pose[:3, 3]
 
 
+def in_tray_interior(
+    gripper: Gripper, frames: np.ndarray, openings: np.ndarray, margin: float = 1e-4
+) -> np.ndarray:
+    """[M] bool: every gripper part at grasp frames [M,4,4] (world) lies in the tray's open interior.
+
+    The interior (above the floor, inside the inner wall planes, extended upward) is convex and the
+    tray and ground lie outside it, so a part whose hull vertices are all inside cannot touch them.
+    """
+    inside = np.ones(len(frames), dtype=bool)
+    slope = np.tan(WALL_ANGLE)
+    closed, opened = gripper.part_poses(0.0), gripper.part_poses(1.0)
+    for index, part in enumerate(gripper.parts):
+        hull = np.asarray(part.mesh.convex_hull.vertices, dtype=np.float64)
+        local = hull @ closed[index, :3, :3].T + closed[index, :3, 3]  # grasp frame at opening 0
+        slide = opened[index, :3, 3] - closed[index, :3, 3]  # grasp-frame motion per metre of opening
+        for start in range(0, len(frames), 4096):
+            block = slice(start, start + 4096)
+            at_opening = local[None] + openings[block, None, None] * slide
+            points = np.einsum("mij,mvj->mvi", frames[block, :3, :3], at_opening) + frames[block, None, :3, 3]
+            z = points[..., 2]
+            reach = BASE_HALF + (z - FLOOR_Z) / slope - margin
+            ok = (
+                (z >= FLOOR_Z + margin)
+                & (np.abs(points[..., 0]) <= reach)
+                & (np.abs(points[..., 1]) <= reach)
+            )
+            inside[block] &= ok.all(axis=1)
+    return inside
+
+
 def scene_free_mask(
     gripper: Gripper,
     others: trimesh.Trimesh | None,
-    fixtures: trimesh.Trimesh,
     p1: np.ndarray,
     p2: np.ndarray,
     approach0: np.ndarray,
@@ -71,12 +103,12 @@ def scene_free_mask(
     """[N,A] bool: approach free of its object (the analysis mask) AND of the rest of the scene.
 
     `others`: the objects posed in the world (None if there are none; the pair's own object may be
-    among them, which changes nothing because `object_free` holds it already); `fixtures`: tray and
-    ground (`fixtures_mesh`). p1, p2, approach0 in the world frame (m). The other objects go
-    through `free_mask`, which is exact for object-sized meshes; the fixtures' few large
-    triangles go through python-fcl pose by pose, only where every other check left the approach
-    free, because `free_mask` cuts every triangle into millimetre pieces. Never free where the
-    gripper's real meshes touch the scene.
+    among them, which changes nothing because `object_free` holds it already). p1, p2, approach0
+    in the world frame (m). The objects go through `free_mask`, exact for object-sized meshes.
+    The tray and the ground (`fixtures_mesh`) go through python-fcl pose by pose, and only where
+    everything else left the approach free and the gripper is not wholly inside the tray's
+    interior, because `free_mask` cuts every large triangle into millimetre pieces. Never free
+    where the gripper's real meshes touch the scene.
     """
     free = object_free.copy()
     if len(p1) == 0:
@@ -89,7 +121,10 @@ def scene_free_mask(
         a = approach_vector(p2[pair] - p1[pair], approach0[pair], k, num_approaches)
         frames = grasp_frame(p1[pair], p2[pair], a)
         openings = gripper.opening(np.linalg.norm(p2[pair] - p1[pair], axis=1))
-        free[pair, k] = ~collides_fcl(gripper, fixtures.vertices, fixtures.faces, frames, openings)
+        near = ~in_tray_interior(gripper, frames, openings)
+        fixtures = fixtures_mesh()
+        hit = collides_fcl(gripper, fixtures.vertices, fixtures.faces, frames[near], openings[near])
+        free[pair[near], k[near]] = ~hit
     return free
 
 

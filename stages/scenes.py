@@ -31,7 +31,6 @@ from datagen.meshes import unpack_parts
 from datagen.scene_labels import (
     VALID,
     executable,
-    fixtures_mesh,
     physics_verdict,
     scene_free_mask,
     scene_mesh,
@@ -75,7 +74,6 @@ def _labels(
     """Every kept object's tried pairs in the world, with physics verdict and scene free mask."""
     p = ctx.params
     gripper = gripper_named(ctx.manifest["analyze"]["gripper"])
-    fixtures = fixtures_mesh()
     meshes = [trimesh.Trimesh(objects[k]["vertices"], objects[k]["faces"], process=False) for k in keys]
     names = ("pair_object", "pair_index", "p1", "p2", "approach0", "physics", "object_free")
     columns: dict[str, list[np.ndarray]] = {name: [] for name in names}
@@ -105,7 +103,7 @@ def _labels(
     # changes nothing (its analysis mask already holds that object's collisions).
     objects_mesh = scene_mesh(meshes, poses, []) if meshes else None
     free = scene_free_mask(
-        gripper, objects_mesh, fixtures, out["p1"], out["p2"], out["approach0"], out.pop("object_free")
+        gripper, objects_mesh, out["p1"], out["p2"], out["approach0"], out.pop("object_free")
     )
     max_angle = np.radians(p["max_approach_angle_deg"])
     ok = executable(out["p1"], out["p2"], out["approach0"], num_approaches, max_angle) if len(free) else free

@@ -6,14 +6,15 @@ import numpy as np
 import pytest
 import trimesh
 
-from datagen.approach import approach0, approach_frames, collides_fcl, free_mask
-from datagen.gripper import load_gripper
+from datagen.approach import approach0, approach_frames, approach_vector, collides_fcl, free_mask
+from datagen.gripper import grasp_frame, load_gripper
 from datagen.scene_labels import (
     INVALID,
     UNTRIED,
     VALID,
     executable,
     fixtures_mesh,
+    in_tray_interior,
     physics_verdict,
     scene_free_mask,
     scene_mesh,
@@ -54,14 +55,11 @@ def _cube_on_tray_floor(panda, z: float):
 
 
 def test_grasp_low_on_an_object_from_above_hits_the_tray(panda):
-    fixtures = fixtures_mesh()
     p1, p2, a0, object_free = _cube_on_tray_floor(panda, z=0.004)
     assert object_free[0, 0]  # alone, a top-down grasp of the bottom edge clears the cube
-    assert not scene_free_mask(panda, None, fixtures, p1, p2, a0, object_free)[
-        0, 0
-    ]  # fingertips in the floor
+    assert not scene_free_mask(panda, None, p1, p2, a0, object_free)[0, 0]  # fingertips in the floor
     high = _cube_on_tray_floor(panda, z=0.03)
-    assert scene_free_mask(panda, None, fixtures, *high)[0, 0]  # high on the cube: fingertips clear
+    assert scene_free_mask(panda, None, *high)[0, 0]  # high on the cube: fingertips clear
 
 
 def test_scene_mask_agrees_with_independent_fcl(panda):
@@ -82,7 +80,7 @@ def test_scene_mask_agrees_with_independent_fcl(panda):
     a0 = approach0(p2 - p1)
     object_free = free_mask(panda, meshes[0].vertices, meshes[0].faces, p1, p2, a0, A)
     w1, w2 = to_world(poses[0], p1), to_world(poses[0], p2)
-    free = scene_free_mask(panda, others, fixtures, w1, w2, a0, object_free)
+    free = scene_free_mask(panda, others, w1, w2, a0, object_free)
     world = scene_mesh(meshes, poses, [fixtures])
     frames = approach_frames(w1, w2, a0, A).reshape(-1, 4, 4)
     openings = np.repeat(panda.opening(np.linalg.norm(w2 - w1, axis=1)), A)
@@ -100,3 +98,19 @@ def test_executable_means_pointing_down():
     assert ok[0] and not ok[A // 2] and not ok[A // 4]  # down yes; up no; horizontal no
     assert ok.sum() == A // 2 - 1
     assert executable(p1, p2, a0, A, np.radians(30))[0].sum() == 3  # 0 and ±22.5°
+
+
+def test_tray_interior_shortcut_agrees_with_fcl(panda):
+    rng = np.random.default_rng(9)
+    p1 = rng.uniform([-0.25, -0.25, 0.0], [0.25, 0.25, 0.2], (300, 3))
+    g = rng.normal(size=(300, 3))
+    g /= np.linalg.norm(g, axis=1, keepdims=True)
+    p2 = p1 + 0.04 * g
+    a = approach_vector(p2 - p1, approach0(p2 - p1), rng.integers(0, A, 300), A)
+    frames = grasp_frame(p1, p2, a)
+    openings = panda.opening(np.full(300, 0.04))
+    inside = in_tray_interior(panda, frames, openings)
+    fixtures = fixtures_mesh()
+    hit = collides_fcl(panda, fixtures.vertices, fixtures.faces, frames, openings)
+    assert inside.sum() > 20 and (~inside & ~hit).sum() > 5  # both kinds sampled
+    assert not (inside & hit).any()  # wholly inside the interior never touches tray or ground
