@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
+from functools import cache
 from importlib import resources
 from pathlib import Path
 
@@ -159,8 +160,13 @@ def grasp_frame(p1: np.ndarray, p2: np.ndarray, approach: np.ndarray) -> np.ndar
     return frames
 
 
+@cache
 def load_gripper(name_or_path: str | Path = "panda") -> Gripper:
-    """Load a gripper by built-in name (`datagen/grippers/<name>.json`) or from a JSON file path."""
+    """Load a gripper by built-in name (`datagen/grippers/<name>.json`) or from a JSON file path.
+
+    Loaded once per process: every stage shares one (frozen) definition, and the free mask's
+    per-gripper tables are built once.
+    """
     path = Path(name_or_path)
     if path.suffix != ".json":
         path = Path(str(resources.files("datagen.grippers").joinpath(f"{name_or_path}.json")))

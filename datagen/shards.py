@@ -18,11 +18,11 @@ from typing import Any
 import h5py
 import numpy as np
 
+from datagen.atomic import TMP_SUFFIX, temporary_path
 from datagen.errors import ShardError
 
 Item = dict[str, dict[str, Any]]
 
-TMP_SUFFIX = ".tmp"
 # Below this many elements an array is stored contiguous: chunking tiny arrays costs more than it saves.
 _CHUNK_MIN_ELEMENTS = 4096
 
@@ -73,7 +73,7 @@ def write_shard(
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f"{TMP_SUFFIX}-{os.getpid()}")
+    tmp = temporary_path(path)
     try:
         with h5py.File(tmp, "w", track_order=False, libver=("earliest", "v110")) as f:
             for key, value in sorted(attrs.items()):

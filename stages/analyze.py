@@ -3,19 +3,12 @@
 from __future__ import annotations
 
 import json
-from functools import cache
 from typing import Any
 
 from datagen.antipodal import analyze_mesh
-from datagen.gripper import Gripper, load_gripper
+from datagen.gripper import load_gripper
 from datagen.shards import Item
 from datagen.stage import ItemContext, Stage, WorkItem
-
-
-@cache
-def gripper_named(name: str) -> Gripper:
-    """The gripper definition `name` (built-in or a JSON path), loaded once per process."""
-    return load_gripper(name)
 
 
 def plan(manifest: dict[str, Any], upstream: dict[str, list[str]]) -> list[WorkItem]:
@@ -30,7 +23,7 @@ def process(work: WorkItem, ctx: ItemContext) -> Item:
         obj["vertices"],
         obj["faces"],
         obj["vertex_normals"],
-        gripper_named(p["gripper"]),
+        load_gripper(p["gripper"]),
         num_approaches=p["num_approaches"],
         score_threshold=p["score_threshold"],
     )
@@ -45,7 +38,7 @@ def process(work: WorkItem, ctx: ItemContext) -> Item:
 
 def shard_attrs(manifest: dict[str, Any]) -> dict[str, Any]:
     params = manifest["analyze"]
-    gripper = gripper_named(params["gripper"])
+    gripper = load_gripper(params["gripper"])
     return {
         "num_approaches": params["num_approaches"],
         "score_threshold": params["score_threshold"],

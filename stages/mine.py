@@ -12,9 +12,9 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from datagen.stages.analyze import gripper_named
 
 from datagen.errors import SkippedItem
+from datagen.gripper import load_gripper
 from datagen.scene_labels import VALID
 from datagen.shards import Item
 from datagen.splits import scene_split
@@ -92,7 +92,7 @@ def process(work: WorkItem, ctx: ItemContext) -> Item:
         PHYSICS_NEGATIVE: np.flatnonzero(visible & (physics != VALID)),
         SCENE_NEGATIVE: np.flatnonzero(visible & (physics == VALID) & ~label),
     }
-    max_width = gripper_named(ctx.manifest["analyze"]["gripper"]).max_opening
+    max_width = load_gripper(ctx.manifest["analyze"]["gripper"]).max_opening
     i, j = rematch(
         ds["p1"][positives],
         ds["p2"][positives],

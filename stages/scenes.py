@@ -16,7 +16,6 @@ from typing import Any
 
 import numpy as np
 import trimesh
-from datagen.stages.analyze import gripper_named
 
 from datagen.cameras import (
     camera_poses,
@@ -27,6 +26,7 @@ from datagen.cameras import (
     render_depth,
     uint16_to_depth,
 )
+from datagen.gripper import load_gripper
 from datagen.meshes import unpack_parts
 from datagen.scene_labels import (
     VALID,
@@ -73,7 +73,7 @@ def _labels(
 ) -> dict[str, np.ndarray]:
     """Every kept object's tried pairs in the world, with physics verdict and scene free mask."""
     p = ctx.params
-    gripper = gripper_named(ctx.manifest["analyze"]["gripper"])
+    gripper = load_gripper(ctx.manifest["analyze"]["gripper"])
     meshes = [trimesh.Trimesh(objects[k]["vertices"], objects[k]["faces"], process=False) for k in keys]
     names = ("pair_object", "pair_index", "p1", "p2", "approach0", "physics", "object_free")
     columns: dict[str, list[np.ndarray]] = {name: [] for name in names}

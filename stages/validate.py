@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict
+from functools import cache
 from typing import Any
 
 import numpy as np
-from datagen.stages.analyze import gripper_named
 
 from datagen.approach import approach_vector
+from datagen.gripper import load_gripper
 from datagen.physics import HandSpec, PhysicsProfile, hand_spec
 from datagen.shards import Item
 from datagen.stage import ItemContext, Stage, WorkItem
@@ -102,7 +103,12 @@ def process(work: WorkItem, ctx: ItemContext) -> Item:
 
 def _hand(manifest: dict[str, Any]) -> HandSpec:
     """The hand of the gripper the analysis used: one gripper definition serves every stage."""
-    return hand_spec(gripper_named(manifest["analyze"]["gripper"]))
+    return _hand_of(manifest["analyze"]["gripper"])
+
+
+@cache
+def _hand_of(gripper: str) -> HandSpec:
+    return hand_spec(load_gripper(gripper))  # hulls and pad fit: build once per process
 
 
 def shard_attrs(manifest: dict[str, Any]) -> dict[str, Any]:
