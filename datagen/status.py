@@ -19,9 +19,10 @@ def dataset_status(directory: Path) -> str:
         done = [s for s in record.stage_shards(stage.name) if (record.directory / s["path"]).exists()]
         n_items = sum(len(s["items"]) for s in done)
         n_failed = len(record.stage_failed(stage.name))
+        n_skipped = sum(len(s.get("skipped", {})) for s in done)
         state = "complete" if len(done) == n_shards else "incomplete"
         lines.append(
             f"  {stage.name:10s} {state:10s} shards {len(done)}/{n_shards}  items ok {n_items}, "
-            f"failed {n_failed}, planned {len(planned[stage.name])}"
+            f"failed {n_failed}, skipped {n_skipped}, planned {len(planned[stage.name])}"
         )
     return "\n".join(lines)

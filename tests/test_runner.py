@@ -200,3 +200,15 @@ def test_folder_without_meshes_is_refused_before_work(tmp_path):
     assert result.returncode == 2
     assert str(tmp_path / "meshes") in result.stderr
     assert not (tmp_path / "d").exists()
+
+
+def test_status_reports_finished_and_missing_shards(tmp_path, small_manifest):
+    from datagen.status import dataset_status
+
+    _, manifest = small_manifest
+    out = tmp_path / "d"
+    run(manifest, out, progress=False)
+    status = dataset_status(out)
+    assert "objects    complete   shards 3/3  items ok 9, failed 0, skipped 0, planned 9" in status
+    next(out.glob("objects/*.h5")).unlink()
+    assert "objects    incomplete shards 2/3" in dataset_status(out)
