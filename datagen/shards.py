@@ -190,15 +190,18 @@ class ShardReader:
         return sorted(self._file[self.group_name])
 
     def __getitem__(self, key: str) -> Item:
-        g = self._file[self.group_name][key]
         datasets: dict[str, np.ndarray] = {}
 
         def collect(name: str, obj: h5py.HLObject) -> None:
             if isinstance(obj, h5py.Dataset):
                 datasets[name] = obj[()]
 
-        g.visititems(collect)
-        return {"datasets": datasets, "attrs": {k: _decode(v) for k, v in g.attrs.items()}}
+        self._file[self.group_name][key].visititems(collect)
+        return {"datasets": datasets, "attrs": self.item_attrs(key)}
+
+    def item_attrs(self, key: str) -> dict[str, Any]:
+        """The attributes of item `key` alone, without reading its arrays."""
+        return {k: _decode(v) for k, v in self._file[self.group_name][key].attrs.items()}
 
     def __iter__(self) -> Iterator[tuple[str, Item]]:
         for key in self.keys():
