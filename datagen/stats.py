@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from datagen.record import Record
+from datagen.scene_labels import VALID, physics_verdict
 from datagen.shards import Item, ShardReader
 from datagen.stages import STAGE_NAMES, get_stage
 
@@ -20,6 +21,16 @@ def iter_items(record: Record, stage_name: str) -> Iterator[tuple[str, Item]]:
     for entry in sorted(record.stage_shards(stage_name), key=lambda e: e["index"]):
         with ShardReader(record.directory / entry["path"], stage.schema, stage.schema_version) as shard:
             yield from shard
+
+
+def iter_attrs(record: Record, stage_name: str) -> Iterator[tuple[str, dict]]:
+    """Every (key, attributes) a stage wrote, without reading the arrays."""
+    stage = get_stage(stage_name)
+    for entry in sorted(record.stage_shards(stage_name), key=lambda e: e["index"]):
+        with ShardReader(record.directory / entry["path"], stage.schema, stage.schema_version) as shard:
+            keys = shard.keys()  # iterating the reader itself yields whole items
+            for key in keys:
+                yield key, shard.item_attrs(key)
 
 
 def histogram(values: np.ndarray, bins: np.ndarray, unit: str = "", scale: float = 1.0) -> list[str]:
@@ -66,10 +77,7 @@ def objects_stats(record: Record) -> list[str]:
 
 def _groups(record: Record) -> dict[str, tuple[str, str]]:
     """Object key → (set, family or '(mesh)')."""
-    return {
-        key: (item["attrs"]["set"], item["attrs"]["family"] or "(mesh)")
-        for key, item in iter_items(record, "objects")
-    }
+    return {key: (attrs["set"], attrs["family"] or "(mesh)") for key, attrs in iter_attrs(record, "objects")}
 
 
 def _rate(hits: int, total: int) -> str:
@@ -120,7 +128,8 @@ def validate_stats(record: Record) -> list[str]:
     for key, item in iter_items(record, "validate"):
         ds = item["datasets"]
         pairs, first = np.unique(ds["pair"], return_index=True)
-        valid = np.logical_and.reduceat(ds["success"], first) if len(first) else np.zeros(0, bool)
+        num_pairs = int(pairs[-1]) + 1 if len(pairs) else 0
+        valid = physics_verdict(num_pairs, ds["pair"], ds["success"], "all")[pairs] == VALID
         analytic = ds["analytic_label"][first]
         table[groups[key]] += [
             analytic.sum(),
