@@ -11,21 +11,22 @@ for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")  # one core, before numpy and Open3D start their pools
 
 from datagen.objectsets import build_object, enumerate_set  # noqa: E402
+from datagen.schemas import load_layout  # noqa: E402
 
-_OBJECT_PARAMS = {
-    "max_edge": 0.003,
-    "max_faces": 200_000,
-    "max_input_faces": 5_000_000,
-    "density": 150.0,
-    "friction": 1.0,
-    "vhacd_resolution": 50_000,
-    "vhacd_max_hulls": 32,
-}
+
+def _object_params() -> dict:
+    """The objects stage's manifest defaults (schemas/manifest.v1.json), as `build_object` takes them."""
+    fields = load_layout("manifest", 1)["fields"]["objects"]["fields"]
+    return {name: spec["default"] for name, spec in fields.items() if name not in ("shard_size", "sets")}
 
 
 def bench_objects() -> str:
     """objects/s for primitives (one per family) and for meshes needing V-HACD (household, procedural)."""
-    lines = ["bench objects (one core, default parameters: 3 mm edges, V-HACD resolution 50k)"]
+    params = _object_params()
+    lines = [
+        f"bench objects (one core, manifest defaults: {params['max_edge'] * 1000:g} mm edges, "
+        f"V-HACD resolution {params['vhacd_resolution']})"
+    ]
     cases = [
         ("primitives", {"name": "p", "builtin": "primitives", "families": [], "limit": 8}),
         ("household", {"name": "h", "builtin": "household", "families": [], "limit": 0}),
@@ -37,7 +38,7 @@ def bench_objects() -> str:
         started = time.perf_counter()
         with tempfile.TemporaryDirectory() as tmp:
             for source in sources:
-                build_object(source, work_dir=Path(tmp), **_OBJECT_PARAMS)
+                build_object(source, work_dir=Path(tmp), **params)
         seconds = time.perf_counter() - started
         lines.append(
             f"  {label:11s} {len(sources):3d} objects in {seconds:6.2f} s: "
