@@ -69,12 +69,14 @@ def _object(ctx: ItemContext, key: str) -> dict[str, Any]:
 
 
 def _labels(
-    ctx: ItemContext, objects: dict[str, dict], keys: list[str], poses: np.ndarray
+    ctx: ItemContext, meshes: list[trimesh.Trimesh], keys: list[str], poses: np.ndarray
 ) -> dict[str, np.ndarray]:
-    """Every kept object's tried pairs in the world, with physics verdict and scene free mask."""
+    """Every kept object's tried pairs in the world, with physics verdict and scene free mask.
+
+    `meshes` are the kept objects' analysis meshes in their object frames, in `keys` order.
+    """
     p = ctx.params
     gripper = load_gripper(ctx.manifest["analyze"]["gripper"])
-    meshes = [trimesh.Trimesh(objects[k]["vertices"], objects[k]["faces"], process=False) for k in keys]
     names = ("pair_object", "pair_index", "p1", "p2", "approach0", "physics", "object_free")
     columns: dict[str, list[np.ndarray]] = {name: [] for name in names}
     for i, key in enumerate(keys):
@@ -142,11 +144,8 @@ def build_scene(work: WorkItem, ctx: ItemContext, timings: dict[str, float]) -> 
     extrinsics = camera_poses(
         rng, p["num_views"], radius=tuple(p["camera_radius"]), polar_deg=tuple(p["camera_polar_deg"])
     )
-    world = scene_mesh(
-        [trimesh.Trimesh(objects[k]["vertices"], objects[k]["faces"], process=False) for k in keys],
-        poses,
-        [tray_mesh()],
-    )
+    meshes = [trimesh.Trimesh(objects[k]["vertices"], objects[k]["faces"], process=False) for k in keys]
+    world = scene_mesh(meshes, poses, [tray_mesh()])
     with _timed(timings, "render"):
         depth = render_depth(world, extrinsics, K, p["width"], p["height"])
     with _timed(timings, "noise"):
@@ -167,7 +166,7 @@ def build_scene(work: WorkItem, ctx: ItemContext, timings: dict[str, float]) -> 
             truncation=truncation,
         )
     with _timed(timings, "labels"):
-        labels = _labels(ctx, objects, keys, poses)
+        labels = _labels(ctx, meshes, keys, poses)
     visible = (
         np.stack(
             [
