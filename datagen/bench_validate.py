@@ -1,7 +1,8 @@
 """Throughput benchmark and physics calibration of the grasp trials (`datagen.trials`).
 
 - `run_benchmark()` / `format_benchmark()`: trials per second per core on primitives and on a
-  30-part convex decomposition, and the speed-up of 2 rollout threads over 1.
+  30-part convex decomposition, and the speed-up of 2 worker processes (and of 2 rollout
+  threads) over 1.
 - `run_calibration()` / `format_calibration()`: success rates of analytic positives, analytic
   negatives and friction-limited (Coulomb) cases on primitives of the paper's sizes under
   cone × impratio × noslip × timestep; the table behind `PhysicsProfile`'s defaults.
@@ -132,6 +133,23 @@ def _sphere_grasps(r: float, rng: np.random.Generator, n: int) -> Grasps:
     return -r * d, r * d, _perpendicular(d, rng.uniform(0, 2 * np.pi, n))
 
 
+def _analysis_positives(primitive: dict, rng: np.random.Generator, n: int) -> Grasps:
+    """`n` analytic positives of a primitive as the dataset tries them: pairs labelled positive
+    by `datagen.antipodal.analyze_mesh` on its 3 mm mesh (the Panda), each at one of its free
+    approaches."""
+    from datagen.antipodal import analyze_mesh
+    from datagen.approach import approach_vector
+    from datagen.gripper import load_gripper
+    from datagen.primitives import primitive_mesh
+
+    mesh = primitive_mesh(primitive, 0.003)
+    r = analyze_mesh(mesh.vertices, mesh.faces, mesh.vertex_normals, load_gripper("panda"))
+    pos = rng.choice(np.flatnonzero(r["label"]), n, replace=False)
+    k = np.array([rng.choice(np.flatnonzero(r["free"][i])) for i in pos])
+    p1, p2 = r["p1"][pos].astype(np.float64), r["p2"][pos].astype(np.float64)
+    return p1, p2, approach_vector(p2 - p1, r["approach0"][pos], k, r["free"].shape[1])
+
+
 def _wedge_offset(r: float, alpha: float, pad_rim: float | None = None) -> float:
     """Offset δ of a chord towards the hand at which the pad's rim meets the surface at angle α.
 
@@ -192,7 +210,8 @@ def calibration_cases(n: int = 8, seed: int = 2022) -> list[CalibrationCase]:
 
     - positive: opposite-face grasps of boxes (cubes 2 and 3 cm, box 3×7.5×12 cm, thin strip
       1×1×8 cm), chords through the centre of spheres (Ø 3, 5.9 cm), side grasps through the axis
-      of cylinders (Ø 4 cm, thin Ø 1 cm): must hold.
+      of cylinders (Ø 4 cm, thin Ø 1 cm), and the grasp analysis' own positives on ellipsoids of
+      3×3.3×3.6 and 4×6×8 cm (off-centre chords within the 15° cones): must hold.
     - negative: analytic negatives across edges (adjacent box faces, cylinder cap-to-side, score
       ≤ 0.5): must fail (the pads squeeze them out or turn them).
     - wedge: μ = 0.3 sphere (Ø 5.9) and cylinder (Ø 6) chords offset towards the hand so the pad
@@ -226,6 +245,9 @@ def calibration_cases(n: int = 8, seed: int = 2022) -> list[CalibrationCase]:
             _sphere_grasps(r, rng, n),
             True,
         )
+    for name, radii in {"ell30x33x36": [0.015, 0.0165, 0.018], "ell40x60x80": [0.02, 0.03, 0.04]}.items():
+        prim = {"type": "ellipsoid", "radii": radii}
+        add(f"{name}+", "positive", ObjectSpec.from_primitive(prim), _analysis_positives(prim, rng, n), True)
     for name, (r, h) in {"cyl40x100": (0.02, 0.10), "cyl10x80": (0.005, 0.08)}.items():
         obj = ObjectSpec.from_primitive({"type": "cylinder", "radius": r, "height": h})
         add(f"{name}+", "positive", obj, _cylinder_grasps(r, h, rng, n), True)
@@ -271,12 +293,10 @@ def calibration_configs() -> list[tuple[str, PhysicsProfile]]:
     """cone × impratio × noslip × timestep, around the `PhysicsProfile` defaults."""
     out = []
     for cone, imp, noslip, dt in itertools.product(
-        ("pyramidal", "elliptic"), (1.0, 10.0), (0, 10), (0.001, 0.002, 0.004)
+        ("pyramidal", "elliptic"), (1.0, 10.0, 30.0), (0, 10), (0.001, 0.002, 0.003, 0.004)
     ):
         p = replace(PhysicsProfile(), cone=cone, impratio=imp, noslip_iterations=noslip, timestep=dt)
         out.append((f"{cone[:4]} imp{imp:g} noslip{noslip} dt{dt * 1e3:g}ms", p))
-    # a point between 2 and 4 ms for the default cone, to show the cost / penetration trade-off
-    out.append(("elli imp1 noslip0 dt3ms", replace(PhysicsProfile(), timestep=0.003)))
     return out
 
 
@@ -463,69 +483,120 @@ def _time(
     return time.perf_counter() - t0, r
 
 
+def _time_workers(
+    obj: ObjectSpec,
+    grasps: Grasps,
+    workers: int,
+    profile: PhysicsProfile | None,
+    protocol: TrialProtocol | None,
+) -> tuple[float, dict[str, np.ndarray]]:
+    """Wall time of the trials split evenly over `workers` joblib loky processes (how
+    `datagen run --jobs N` runs the validate stage), their results joined in order."""
+    from joblib import Parallel, delayed
+
+    parts = np.array_split(np.arange(len(grasps[0])), workers)
+    jobs = [delayed(run_trials)(obj, tuple(g[p] for g in grasps), profile, protocol) for p in parts]
+    t0 = time.perf_counter()
+    results = Parallel(n_jobs=workers, backend="loky")(jobs)
+    elapsed = time.perf_counter() - t0
+    return elapsed, {k: np.concatenate([r[k] for r in results]) for k in results[0]}
+
+
+def _warm_workers(workers: int, obj: ObjectSpec, grasps: Grasps, profile: Any, protocol: Any) -> None:
+    """Start the loky processes and load the gripper in each (once-per-process costs)."""
+    from joblib import Parallel, delayed
+
+    one = tuple(g[:1] for g in grasps)
+    Parallel(n_jobs=workers, backend="loky")(
+        delayed(run_trials)(obj, one, profile, protocol) for _ in range(workers)
+    )
+
+
 def run_benchmark(
-    n_trials: int = 48,
+    n_trials: int = 96,
     profile: PhysicsProfile | None = None,
     protocol: TrialProtocol | None = None,
     repeat: int = 1,
 ) -> dict[str, Any]:
-    """Trials/s on 1 thread (= per core) for primitives and a 30-part mesh; 2-thread speed-up.
+    """Trials/s on 1 worker (= per core) for primitives and a 30-part mesh, and the speed-up of
+    2 workers (loky processes, as the validate stage runs under ``--jobs 2``) and of 2 rollout
+    threads in one process (`run_trials(threads=2)`), over 1.
 
     Every trial set is a set of analytic positives, so nearly all run the whole protocol (the
     expensive case; rejected or empty-handed trials stop early). Times include model building,
-    the pregrasp check and the result post-processing. `repeat` > 1 keeps the best time.
+    the pregrasp check and the result post-processing, not the once-per-process costs (starting
+    workers, loading the gripper and hulling its meshes): warm-up trials run first. `repeat` > 1
+    keeps the best time.
     """
     sets = [(name, obj, g) for name, obj, g in _primitive_set(n_trials)]
     mesh = mesh_object(30)
     sets.append(("mesh 30 parts", mesh, _mesh_grasps(mesh, n_trials)))
     out: dict[str, Any] = {"cpu_count": os.cpu_count(), "sets": []}
+    name, obj, grasps = sets[0]
+    run_trials(obj, tuple(g[:1] for g in grasps), profile, protocol)
+    _warm_workers(2, obj, grasps, profile, protocol)
     for name, obj, grasps in sets:
         row: dict[str, Any] = {"name": name, "trials": len(grasps[0])}
         results = {}
-        for threads in (1, 2):
+        for label, timer, n in (
+            ("1", _time, 1),
+            ("workers_2", _time_workers, 2),
+            ("threads_2", _time, 2),
+        ):
             best = math.inf
             for _ in range(repeat):
-                t, r = _time(obj, grasps, threads, profile, protocol)
+                t, r = timer(obj, grasps, n, profile, protocol)
                 best = min(best, t)
-            row[f"seconds_{threads}"] = best
-            row[f"trials_per_s_{threads}"] = len(grasps[0]) / best
-            results[threads] = r
-        ran = ~results[1]["pregrasp_collision"]
-        full = np.isfinite(results[1]["shaking_linear"])
+            row[f"seconds_{label}"] = best
+            row[f"trials_per_s_{label}"] = len(grasps[0]) / best
+            results[label] = r
+        ran = ~results["1"]["pregrasp_collision"]
+        full = np.isfinite(results["1"]["shaking_linear"])
         row["simulated"] = int(ran.sum())
         row["full_protocol"] = int(full.sum())
-        row["success"] = int(results[1]["success"].sum())
+        row["success"] = int(results["1"]["success"].sum())
         row["per_core"] = row["trials_per_s_1"]
-        row["speedup_2"] = row["seconds_1"] / row["seconds_2"]
-        row["same_results_1_vs_2"] = all(
-            np.array_equal(results[1][k], results[2][k], equal_nan=True) for k in results[1]
+        for label in ("workers_2", "threads_2"):
+            row[f"speedup_{label}"] = row["seconds_1"] / row[f"seconds_{label}"]
+        row["same_results"] = all(
+            np.array_equal(results["1"][k], results[label][k], equal_nan=True)
+            for label in ("workers_2", "threads_2")
+            for k in results["1"]
         )
         out["sets"].append(row)
     prim = [r for r in out["sets"] if not r["name"].startswith("mesh")]
     out["primitive_per_core"] = sum(r["trials"] for r in prim) / sum(r["seconds_1"] for r in prim)
-    out["primitive_speedup_2"] = sum(r["seconds_1"] for r in prim) / sum(r["seconds_2"] for r in prim)
+    for label in ("workers_2", "threads_2"):
+        out[f"primitive_speedup_{label}"] = sum(r["seconds_1"] for r in prim) / sum(
+            r[f"seconds_{label}"] for r in prim
+        )
+        out[f"mesh_speedup_{label}"] = out["sets"][-1][f"speedup_{label}"]
     out["mesh_per_core"] = out["sets"][-1]["per_core"]
-    out["mesh_speedup_2"] = out["sets"][-1]["speedup_2"]
     return out
 
 
 def format_benchmark(d: dict[str, Any]) -> str:
-    """A table of the benchmark: trials, full-protocol trials, trials/s (1, 2 threads), speed-up."""
+    """A table of the benchmark: trials, full-protocol trials, trials/s on 1 worker, 2 worker
+    processes and 2 rollout threads, and the speed-ups."""
     lines = [
         f"validate benchmark ({d['cpu_count']} CPUs; targets: ≥ 40 trials/s/core primitives, ≥ 10 for "
-        "30-part meshes, ≥ 1.8× on 2 threads)",
-        "| set | trials | full protocol | success | trials/s 1 thread | trials/s 2 threads | speed-up |",
-        "|---|---|---|---|---|---|---|",
+        "30-part meshes, ≥ 1.8× on 2 workers)",
+        "| set | trials | full protocol | success | trials/s 1 worker | 2 workers | speed-up "
+        "| 2 rollout threads | speed-up | same results |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in d["sets"]:
         lines.append(
             f"| {r['name']} | {r['trials']} | {r['full_protocol']} | {r['success']} | "
-            f"{r['trials_per_s_1']:.1f} | {r['trials_per_s_2']:.1f} | {r['speedup_2']:.2f}× |"
+            f"{r['trials_per_s_1']:.1f} | {r['trials_per_s_workers_2']:.1f} | "
+            f"{r['speedup_workers_2']:.2f}× | "
+            f"{r['trials_per_s_threads_2']:.1f} | {r['speedup_threads_2']:.2f}× | {r['same_results']} |"
         )
     lines.append(
         f"primitives: {d['primitive_per_core']:.1f} trials/s/core, "
-        f"{d['primitive_speedup_2']:.2f}× on 2 threads; "
-        f"30-part mesh: {d['mesh_per_core']:.1f} trials/s/core, {d['mesh_speedup_2']:.2f}×"
+        f"{d['primitive_speedup_workers_2']:.2f}× on 2 workers ({d['primitive_speedup_threads_2']:.2f}× "
+        f"on 2 threads); 30-part mesh: {d['mesh_per_core']:.1f} trials/s/core, "
+        f"{d['mesh_speedup_workers_2']:.2f}× ({d['mesh_speedup_threads_2']:.2f}×)"
     )
     return "\n".join(lines)
 

@@ -133,7 +133,7 @@ class HandSpec:
     pad: Box = field(default_factory=lambda: _panda_colliders()[0])
     finger_hulls: tuple[Hull, ...] = field(default_factory=lambda: _panda_colliders()[1])
     palm_hulls: tuple[Hull, ...] = field(default_factory=lambda: _panda_colliders()[2])
-    pad_depth: float = 0.001  # dynamics: finger hulls start this far behind the pad's inner face
+    pad_depth: float = 0.002  # dynamics: finger hulls start this far behind the pad's inner face
     hand_mass: float = 0.81
     finger_mass: float = 0.1
 
@@ -276,40 +276,40 @@ def hand_spec(gripper: Any, base: HandSpec | None = None) -> HandSpec:
 class PhysicsProfile:
     """MuJoCo solver and contact settings of the grasp trials (calibration: docs/calibration.md).
 
-    The calibration (`datagen.bench_validate.run_calibration`) ran cone × impratio × noslip ×
-    timestep on primitives of the paper's sizes against outcomes rigid-body Coulomb physics
-    predicts: analytic positives (must hold), analytic negatives across edges (must fail),
-    wedge contacts at the pad rim with tan α = μ/2 (hold) or 2μ (slip), and a steel cube whose
-    friction bound 2 μ F is 0.8× / 2.5× its weight. All 25 settings hold every positive, drop
-    every load-limited and 2μ-wedge case; they differ on:
+    The calibration (`datagen.bench_validate.run_calibration`) ran cone × impratio (1, 10, 30) ×
+    noslip × timestep (1-4 ms) on primitives of the paper's sizes against outcomes rigid-body
+    Coulomb physics predicts: analytic positives, the grasp analysis' own positives on ellipsoids
+    (must hold), analytic negatives across box edges and cylinder rims (must fail), wedge contacts
+    at the pad rim with tan α = μ/2 (hold) or 2μ (slip), and a steel cube whose friction bound
+    2 μ F is 0.8× / 2.5× its weight. Every setting holds the face, centre and axis positives and
+    drops every load-limited and 2μ-wedge case; they differ on:
 
-    - ``noslip_iterations`` 0: with noslip the elliptic cone holds 3 of the 11 analytic negatives
-      (grasps across a cylinder's rim) at every timestep, and the μ/2 wedges: the optimistic
-      side. Without noslip MuJoCo's soft friction lets a wedged contact creep out, so μ/2 wedges
-      fail and no negative holds: conservative, which a training set prefers (a false positive
-      is a grasp a robot will try and drop).
-    - ``cone`` elliptic, ``impratio`` 1: the exact Coulomb cone (the pyramid is up to 1/√2
-      narrower along its diagonals), the same labels as pyramidal without noslip, 4 rows per
-      condim-4 contact instead of 6 (~10% faster); impratio 10 with elliptic at 1 ms also held
-      3 negatives and changes nothing else.
-    - ``timestep`` 2 ms, implicitfast, Newton: 1 ms gives the same labels at twice the cost;
-      4 ms gives them too on this set but the pads sink up to 1.8 mm into a Ø 1 cm cylinder
-      (0.85 mm at 2 ms, 1.3 mm at 3 ms): past the 1 mm by which the finger hulls sit behind the
-      pads (`HandSpec.pad_depth`), so the finger mesh's not quite flat face takes part of the
-      squeeze (with the earlier box colliders: 2.4 mm, past half the 4 mm pad).
+    - ``impratio`` 10: MuJoCo's friction is soft, so a held contact creeps under a steady load,
+      the faster the lighter the object. At 1 the analysis' off-centre ellipsoid positives creep
+      15-30° out of the pinch during the loads and shake (brittle); at 10 the 4×6×8 cm ones all
+      hold; at 30 every positive holds, but so do grasps across a cylinder's rim and across a
+      cube's edges, which the labels treat as negatives (optimistic; noslip does the same).
+    - ``cone`` elliptic: the exact Coulomb cone (the pyramid is up to 1/√2 narrower along its
+      diagonals), 4 rows per condim-4 contact instead of 6. ``noslip_iterations`` 0: noslip
+      stops the creep but holds the rim grasps, and costs 30-40 % more; pyramidal + impratio 30
+      + noslip 10 is the one setting holding every positive and no negative, at 37 % more time.
+    - ``timestep`` 3 ms, implicitfast, Newton: the same labels as 1 and 2 ms at 1/3 and 2/3 of
+      their cost; the pads sink up to 1.37 mm into a Ø 1 cm cylinder (0.85 mm at 2 ms, 2.39 mm at
+      4 ms), within the 2 mm by which the finger hulls sit behind the pads
+      (`HandSpec.pad_depth`), so the pad alone carries the squeeze.
     - Contacts: ``contact_timeconst`` = 2·timestep (the stiffest MuJoCo allows) and ``solimp``
       dmax 0.999: with MuJoCo's default soft contact (0.02 s, 0.95) a 70 N squeeze drives the
       pads ~15 mm into a 1 g cube (penetration scales with the object's inverse mass); these
-      keep it < 1 mm. ``condim`` 4 with torsional friction μ·``torsion_radius`` (a soft pad's
+      keep it < 1.4 mm. ``condim`` 4 with torsional friction μ·``torsion_radius`` (a soft pad's
       contact patch), ``margin`` 0.
     - ``island_discovery`` off: a trial is one island, discovering it is ~10% of a step.
     """
 
-    timestep: float = 0.002
+    timestep: float = 0.003
     integrator: str = "implicitfast"  # euler | rk4 | implicit | implicitfast
     solver: str = "newton"  # pgs | cg | newton
     cone: str = "elliptic"  # pyramidal | elliptic
-    impratio: float = 1.0
+    impratio: float = 10.0
     noslip_iterations: int = 0
     noslip_tolerance: float = 1e-6
     iterations: int = 100

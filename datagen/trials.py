@@ -24,9 +24,9 @@ A trial of grasp (p1, p2, a) on one object, all in the object frame (metres):
 
 How it is batched: the simulation's world frame is each trial's initial gripper frame, so every
 trial shares one control sequence (finger speeds, generalized loads, mocap pose) and differs only
-in its initial state (object pose, finger opening, actuator target). Phase 2 is one
-`Rollout.rollout` over the batch; each trial's closing end is found in its recorded states and
-phases 3-4 are a second rollout from those states. Trials that cannot succeed after closing
+in its initial state (object pose, finger opening, actuator target). Phase 2 runs as rollouts of
+`CLOSE_SEGMENT` over the batch, dropping each trial once its closing end is found in its recorded
+states; phases 3-4 are one more rollout from those end states. Trials that cannot succeed after closing
 (pregrasp collision, nothing between the fingers, divergence) skip phase 3-4. Each trial starts
 from its own full state with zero warm-start on one MjData, so its result does not depend on the
 batch it ran in, the chunk size or the thread count.
@@ -35,7 +35,7 @@ batch it ran in, the chunk size or the thread count.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -51,7 +51,6 @@ from datagen.physics import (
     TrialModel,
     build_model,
     object_initial_pose,
-    quat_to_mat,
 )
 
 __all__ = ["REASONS", "TrialProtocol", "run_trials"]
@@ -170,25 +169,42 @@ def _schedules(tm: TrialModel, protocol: TrialProtocol) -> tuple[np.ndarray, np.
     return u_a, u_b, n_settle
 
 
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton products a ⊗ b of quaternions wxyz [..., 4]."""
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        -1,
+    )
+
+
 def _relative(tm: TrialModel, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Object centre of mass [...,3] and rotation [...,3,3] in the hand frame, from states [...,nstate]."""
+    """Object centre of mass [...,3] and orientation (unit quaternion wxyz [...,4]) in the hand
+    frame, from states [...,nstate]."""
     qpos = states[..., tm.qpos_adr : tm.qpos_adr + tm.model.nq]
-    hp, hq = qpos[..., 0:3], qpos[..., 3:7]
-    op, oq = qpos[..., 9:12], qpos[..., 12:16]
-    rh_t = np.swapaxes(quat_to_mat(hq), -1, -2)
-    pos = np.einsum("...ij,...j->...i", rh_t, op - hp)
-    rot = rh_t @ quat_to_mat(oq)
-    return pos, rot
+    hq = qpos[..., 3:7] / np.linalg.norm(qpos[..., 3:7], axis=-1, keepdims=True)
+    oq = qpos[..., 12:16] / np.linalg.norm(qpos[..., 12:16], axis=-1, keepdims=True)
+    hq_inv = hq * np.array([1.0, -1.0, -1.0, -1.0])
+    d = qpos[..., 9:12] - qpos[..., 0:3]
+    # R(h)ᵀ d = d + 2 u × (u × d + w d) with (w, u) = h⁻¹
+    w, u = hq_inv[..., :1], hq_inv[..., 1:]
+    t = np.cross(u, d) + w * d
+    return d + 2.0 * np.cross(u, t), _quat_mul(hq_inv, oq)
 
 
 def _motion(
     a: tuple[np.ndarray, np.ndarray], b: tuple[np.ndarray, np.ndarray]
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Linear (m) and angular (rad) displacement between two relative poses."""
+    """Linear (m) and angular (rad) displacement between two relative poses (`_relative`)."""
     lin = np.linalg.norm(b[0] - a[0], axis=-1)
-    rel = np.swapaxes(a[1], -1, -2) @ b[1]
-    cos = np.clip((np.trace(rel, axis1=-2, axis2=-1) - 1) / 2, -1.0, 1.0)
-    return lin, np.arccos(cos)
+    cos_half = np.clip(np.abs((a[1] * b[1]).sum(-1)), 0.0, 1.0)
+    return lin, 2.0 * np.arccos(cos_half)
 
 
 def _bad(tm: TrialModel, states: np.ndarray, protocol: TrialProtocol) -> np.ndarray:
@@ -247,6 +263,67 @@ def _finger_force(tm: TrialModel, states: np.ndarray) -> np.ndarray:
     p = tm.profile
     f = p.finger_kp * (act - q) - p.finger_kv * qd
     return -np.clip(f, -tm.hand.max_force, tm.hand.max_force)
+
+
+# Closing runs in segments of this many seconds: each trial stops within one segment of its end
+# (the fingers meet the object after ~0.1 s of the up to 1 s allowed). A segment restarts from the
+# recorded state, so the boundaries are fixed times and a trial's result stays batch-independent.
+CLOSE_SEGMENT = 0.03
+
+
+def _closing(
+    tm: TrialModel,
+    protocol: TrialProtocol,
+    roll: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    x0: np.ndarray,
+    u_a: np.ndarray,
+    n_settle: int,
+) -> list[tuple[int, np.ndarray | None]]:
+    """Run the closing phase of trials from states `x0` [n, nstate] under controls `u_a` [nA, nc].
+
+    A trial's closing ends `n_settle` steps after both fingers first push with the threshold
+    force (unless the fingers were fully closed before), at the first fully closed step, or at
+    step nA - 1. Returns per trial (end step, state after it), the state None if it diverged.
+    """
+    n_a, dt = len(u_a), tm.model.opt.timestep
+    segment = max(1, int(round(CLOSE_SEGMENT / dt)))
+    grip_at, closed_at = np.full(len(x0), -1), np.full(len(x0), -1)
+    result: list[tuple[int, np.ndarray | None]] = [(n_a - 1, None)] * len(x0)
+    active, current = np.arange(len(x0)), x0.copy()
+    for s0 in range(0, n_a, segment):
+        st = roll(current[active], u_a[s0 : s0 + segment])
+        bad = _bad(tm, st, protocol)
+        closed = (st[..., tm.qpos_adr + 7 : tm.qpos_adr + 9] <= protocol.closed_tol).all(-1)
+        gripped = (_finger_force(tm, st) >= protocol.force_threshold * tm.hand.max_force).all(-1) & ~closed
+        s1 = s0 + st.shape[1]
+        going = []
+        for j, i in enumerate(active):
+            if closed_at[i] < 0 and closed[j].any():
+                closed_at[i] = s0 + np.argmax(closed[j])
+            if grip_at[i] < 0 and gripped[j].any():
+                grip_at[i] = s0 + np.argmax(gripped[j])
+            g, c = grip_at[i], closed_at[i]
+            end = None
+            if g >= 0 and (c < 0 or g < c):
+                end = min(g + n_settle, n_a - 1)
+            elif c >= 0:
+                end = c
+            elif s1 >= n_a:
+                end = n_a - 1
+            first_bad = s0 + np.argmax(bad[j]) if bad[j].any() else None
+            if first_bad is not None and (end is None or first_bad <= end):
+                result[i] = (first_bad, None)
+            elif end is not None and end < s1:
+                state = st[j, end - s0]
+                ok = abs(state[0] - (end + 1) * dt) <= 0.5 * dt  # rollout stops early on a warning
+                result[i] = (end, state if ok else None)
+            else:
+                going.append(j)
+                current[i] = st[j, -1]
+        active = active[going]
+        if not len(active):
+            break
+    return result
 
 
 def run_trials(
@@ -310,7 +387,7 @@ def run_trials(
     out["reason"][out["pregrasp_collision"]] = R_PREGRASP
 
     u_a, u_b, n_settle = _schedules(tm, protocol)
-    n_a, n_b = len(u_a), len(u_b)
+    n_b = len(u_b)
     x_mid = np.full_like(x0, np.nan)
     start_rel = _relative(tm, x0)
     with mj_rollout.Rollout(nthread=threads if threads > 1 else 0) as pool:
@@ -321,36 +398,24 @@ def run_trials(
             )
             return state
 
-        # 2. closing
+        # 2. closing, in segments of CLOSE_SEGMENT so each trial stops where its closing ends
         todo = np.flatnonzero(~out["pregrasp_collision"])
         for lo in range(0, len(todo), chunk):
             idx = todo[lo : lo + chunk]
-            st = roll(x0[idx], u_a)
-            bad = _bad(tm, st, protocol)
-            q = st[..., tm.qpos_adr + 7 : tm.qpos_adr + 9]
-            closed = (q <= protocol.closed_tol).all(-1)
-            gripped = (_finger_force(tm, st) >= protocol.force_threshold * tm.hand.max_force).all(-1)
-            for j, i in enumerate(idx):
-                first_closed = np.flatnonzero(closed[j])
-                first_grip = np.flatnonzero(gripped[j] & ~closed[j])
-                end = n_a - 1
-                if len(first_grip) and (not len(first_closed) or first_grip[0] < first_closed[0]):
-                    end = min(first_grip[0] + n_settle, n_a - 1)
-                elif len(first_closed):
-                    end = first_closed[0]
-                expected = (end + 1) * dt
-                if bad[j, : end + 1].any() or abs(st[j, end, 0] - expected) > 0.5 * dt:
+            ends = _closing(tm, protocol, roll, x0[idx], u_a, n_settle)
+            for i, (end, st) in zip(idx, ends, strict=True):
+                if st is None:
                     out["diverged"][i] = True
                     out["reason"][i] = R_DIVERGED
                     continue
-                x_mid[i] = st[j, end]
-                out["closing_time"][i] = expected
-                lin, ang = _motion((start_rel[0][i], start_rel[1][i]), _relative(tm, st[j, end]))
+                x_mid[i] = st
+                out["closing_time"][i] = (end + 1) * dt
+                lin, ang = _motion((start_rel[0][i], start_rel[1][i]), _relative(tm, st))
                 out["closing_linear"][i], out["closing_angular"][i] = lin, ang
-                if closed[j, end]:
+                if (st[tm.qpos_adr + 7 : tm.qpos_adr + 9] <= protocol.closed_tol).all():
                     out["reason"][i] = R_EMPTY
                     continue
-                t1, t2, depth = _contacts(tm, data[0], st[j, end], 0.0)
+                t1, t2, depth = _contacts(tm, data[0], st, 0.0)
                 out["penetration"][i] = depth
                 if not (t1 and t2):
                     out["reason"][i] = R_NO_GRASP
