@@ -646,6 +646,28 @@ def _collisions(
     return sure
 
 
+@dataclass(frozen=True, eq=False)
+class Surface:
+    """A mesh prepared for `free_mask`: its sub-triangle hierarchy, built once and reusable for any
+    pairs (its frame, m). `centre` [3] (subtracted from the vertices, for float32 precision),
+    `radius`: every vertex lies within it of `centre`."""
+
+    centre: np.ndarray
+    radius: float
+    levels: tuple[_Level, ...]
+
+
+def prepare_surface(vertices: np.ndarray, faces: np.ndarray) -> Surface | None:
+    """The `Surface` of mesh [V,3]/[F,3] (None if it has no faces)."""
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if len(faces) == 0:
+        return None
+    vertices = np.asarray(vertices, dtype=np.float64)
+    centre = vertices.mean(0)
+    radius = float(np.linalg.norm(vertices - centre, axis=1).max())
+    return Surface(centre, radius, _hierarchy(vertices - centre, faces))
+
+
 def free_mask(
     gripper: Gripper,
     mesh_vertices: np.ndarray,
@@ -662,22 +684,31 @@ def free_mask(
     and unit if it is not quite). Single-threaded numpy; A ≤ 64 (one 64-bit word per pair). The
     gripper's tables are built on the first call for each A (~1 s) and kept.
     """
+    surface = prepare_surface(mesh_vertices, mesh_faces) if len(p1) else None
+    return surface_free_mask(gripper, surface, p1, p2, approach0, num_approaches)
+
+
+def surface_free_mask(
+    gripper: Gripper,
+    surface: Surface | None,
+    p1: np.ndarray,
+    p2: np.ndarray,
+    approach0: np.ndarray,
+    num_approaches: int = 64,
+) -> np.ndarray:
+    """`free_mask` against a prepared `Surface` (None: an empty mesh); inputs in its frame (m)."""
     hulls, tables = _gripper_tables(gripper, num_approaches)
     n, a = len(p1), num_approaches
     free = np.ones((n, a), dtype=bool)
-    faces = np.asarray(mesh_faces, dtype=np.int64).reshape(-1, 3)
-    if n == 0 or len(faces) == 0:
+    if n == 0 or surface is None:
         return free
-    # Centred coordinates keep the float32 traversal precise.
-    vertices = np.asarray(mesh_vertices, dtype=np.float64)
-    centre = vertices.mean(0)
-    p1 = np.asarray(p1, dtype=np.float64) - centre
-    p2 = np.asarray(p2, dtype=np.float64) - centre
+    p1 = np.asarray(p1, dtype=np.float64) - surface.centre
+    p2 = np.asarray(p2, dtype=np.float64) - surface.centre
     width = np.linalg.norm(p2 - p1, axis=1)
     g, a0 = _unit_axes(p2 - p1, approach0)
     if not (np.isfinite(g).all() and np.isfinite(a0).all() and (width > 0).all()):
         raise ValueError("free_mask: every pair needs p1 ≠ p2 and an approach0 not parallel to g")
-    levels = _hierarchy(vertices - centre, faces)
+    levels = surface.levels
     top = max([0] + [i for i, level in enumerate(levels[:-1]) if level.centre.shape[1] <= TOP_NODES])
     levels, tables = levels[top:], tables[top:]
     axes = np.stack([np.cross(g, a0), g, a0], axis=1)

@@ -79,9 +79,14 @@ negative_fraction = 0.002
 def bench_scenes(num_objects: int = 20) -> str:
     """Seconds per 20-object, 20-view, 4-snapshot scene on one core, split by phase.
 
+    The scene is built twice: the figures are the second build's, whose objects' free-mask
+    hierarchies a worker keeps from earlier scenes (`scene_labels.object_surface`); the first
+    build's total and label time are printed beside them.
+
     Next to them, in the same run: PyBullet's renderer on the same scene and views (the raw cost of
     rendering) and the shard size of the scene on disk.
     """
+    import numpy as np
     import trimesh
 
     from datagen.cameras import render_depth_pybullet
@@ -108,11 +113,17 @@ def bench_scenes(num_objects: int = 20) -> str:
             locations={d: {k: s["path"] for k, s in record.item_locations(d).items()} for d in deps},
             schemas={d: (get_stage(d).schema, get_stage(d).schema_version) for d in deps},
         )
-        ctx = ItemContext(manifest["scenes"], manifest, item_rng(1, "scenes", "bench"), inputs)
-        timings: dict[str, float] = {}
-        started = time.perf_counter()
-        item = build_scene(WorkItem("bench", {"num_objects": num_objects}), ctx, timings)
-        total = time.perf_counter() - started
+        # Twice: a worker's first scene builds each object's free-mask hierarchy (cold); later
+        # scenes reuse it (warm, the steady state of a run: objects recur across scenes).
+        runs = []
+        for _ in range(2):
+            ctx = ItemContext(manifest["scenes"], manifest, item_rng(1, "scenes", "bench"), inputs)
+            timings: dict[str, float] = {}
+            started = time.perf_counter()
+            item = build_scene(WorkItem("bench", {"num_objects": num_objects}), ctx, timings)
+            runs.append((time.perf_counter() - started, timings, item))
+        (cold_total, cold, first), (total, timings, item) = runs
+        same = all(np.array_equal(first["datasets"][k], v) for k, v in item["datasets"].items())
         ds = item["datasets"]
         shard = write_shard(Path(tmp) / "scene.h5", group="scenes", items={"bench": item}, attrs={})
         size_mb = shard.stat().st_size / 1e6
@@ -133,6 +144,8 @@ def bench_scenes(num_objects: int = 20) -> str:
         f"  inputs (objects, analyze, validate of 24 primitives) built in {inputs_s:.1f} s",
         f"  scene total {total:.2f} s: "
         + ", ".join(f"{phase} {seconds:.2f} s ({seconds / total:.0%})" for phase, seconds in timings.items()),
+        f"  first scene of a worker (hierarchies of its objects built): {cold_total:.2f} s, labels "
+        f"{cold['labels']:.2f} s ({cold['labels'] / cold_total:.0%}); same content both times: {same}",
         f"  raw PyBullet TinyRenderer on the same scene and views: {pybullet_s:.2f} s",
         f"  scene shard on disk: {size_mb:.2f} MB",
     ]

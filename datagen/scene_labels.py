@@ -9,12 +9,22 @@ positive when it is physics-valid and some approach is free in the scene and exe
 
 from __future__ import annotations
 
+import hashlib
+from collections import OrderedDict
+from collections.abc import Sequence
 from functools import cache
 
 import numpy as np
 import trimesh
 
-from datagen.approach import approach_vector, approach_vectors, collides_fcl, free_mask
+from datagen.approach import (
+    Surface,
+    approach_vector,
+    approach_vectors,
+    collides_fcl,
+    prepare_surface,
+    surface_free_mask,
+)
 from datagen.gripper import Gripper, grasp_frame
 from datagen.tray import BASE_HALF, FLOOR_Z, WALL_ANGLE, tray_mesh
 
@@ -92,30 +102,85 @@ def in_tray_interior(
     return inside
 
 
+# Surfaces of the objects this process has posed in scenes, by mesh content: a worker builds an
+# object's hierarchy once and reuses it in every later scene (about 0.1 s per object).
+SURFACE_CACHE_SIZE = 256
+_surfaces: OrderedDict[bytes, Surface | None] = OrderedDict()
+
+
+def object_surface(vertices: np.ndarray, faces: np.ndarray) -> Surface | None:
+    """`prepare_surface` of an object mesh (object frame), kept for the next scenes (LRU)."""
+    vertices = np.ascontiguousarray(vertices)
+    faces = np.ascontiguousarray(faces)
+    digest = hashlib.sha1(b"%s|%s|" % (vertices.dtype.str.encode(), faces.dtype.str.encode()))
+    digest.update(vertices.tobytes())
+    digest.update(faces.tobytes())
+    key = digest.digest()
+    if key in _surfaces:
+        _surfaces.move_to_end(key)
+        return _surfaces[key]
+    surface = prepare_surface(vertices, faces)
+    _surfaces[key] = surface
+    if len(_surfaces) > SURFACE_CACHE_SIZE:
+        _surfaces.popitem(last=False)
+    return surface
+
+
+@cache
+def gripper_reach(gripper: Gripper) -> float:
+    """Distance (m) from the fingertip centre e within which the gripper lies, open fully."""
+    poses = gripper.part_poses(gripper.max_opening)
+    return max(
+        float(np.linalg.norm(to_world(pose, part.mesh.vertices), axis=1).max())
+        for part, pose in zip(gripper.parts, poses, strict=True)
+    )
+
+
 def scene_free_mask(
     gripper: Gripper,
-    others: trimesh.Trimesh | None,
+    objects: Sequence[tuple[Surface | None, np.ndarray]],
     p1: np.ndarray,
     p2: np.ndarray,
     approach0: np.ndarray,
     object_free: np.ndarray,
+    pair_object: np.ndarray | None = None,
 ) -> np.ndarray:
     """[N,A] bool: approach free of its object (the analysis mask) AND of the rest of the scene.
 
-    `others`: the objects posed in the world (None if there are none; the pair's own object may be
-    among them, which changes nothing because `object_free` holds it already). p1, p2, approach0
-    in the world frame (m). The objects go through `free_mask`, exact for object-sized meshes.
-    The tray and the ground (`fixtures_mesh`) go through python-fcl pose by pose, and only where
-    everything else left the approach free and the gripper is not wholly inside the tray's
-    interior, because `free_mask` cuts every large triangle into millimetre pieces. Never free
-    where the gripper's real meshes touch the scene.
+    `objects`: each object's `Surface` (`prepare_surface` of its analysis mesh, object frame; None
+    for an empty mesh) with its pose [4,4] object→world. `pair_object` [N]: index into `objects`
+    of each pair's own object, skipped for it (`object_free` holds it already); None checks every
+    object. p1, p2, approach0 in the world frame (m). Each pair goes, in the object's frame,
+    through the exact `surface_free_mask` of every object within the gripper's reach; so an
+    object's hierarchy is built once and serves every scene it is posed in. The tray and the
+    ground (`fixtures_mesh`) go through python-fcl pose by pose, and only where everything else
+    left the approach free and the gripper is not wholly inside the tray's interior, because
+    `free_mask` cuts every large triangle into millimetre pieces. Never free where the gripper's
+    real meshes touch the scene.
     """
     free = object_free.copy()
     if len(p1) == 0:
         return free
     num_approaches = object_free.shape[1]
-    if others is not None:
-        free &= free_mask(gripper, others.vertices, others.faces, p1, p2, approach0, num_approaches)
+    centre, reach = 0.5 * (p1 + p2), gripper_reach(gripper)
+    for j, (surface, pose) in enumerate(objects):
+        if surface is None:
+            continue
+        near = np.linalg.norm(centre - to_world(pose, surface.centre), axis=1) <= reach + surface.radius
+        if pair_object is not None:
+            near &= pair_object != j
+        rows = np.flatnonzero(near & free.any(1))
+        if len(rows):
+            rotation, shift = pose[:3, :3], pose[:3, 3]
+            # world → object frame: Rᵀ (x - t), as row vectors (x - t) R
+            free[rows] &= surface_free_mask(
+                gripper,
+                surface,
+                (p1[rows] - shift) @ rotation,
+                (p2[rows] - shift) @ rotation,
+                approach0[rows] @ rotation,
+                num_approaches,
+            )
     pair, k = np.nonzero(free)
     if len(pair):
         a = approach_vector(p2[pair] - p1[pair], approach0[pair], k, num_approaches)

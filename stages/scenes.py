@@ -31,6 +31,7 @@ from datagen.meshes import unpack_parts
 from datagen.scene_labels import (
     VALID,
     executable,
+    object_surface,
     physics_verdict,
     scene_free_mask,
     scene_mesh,
@@ -101,11 +102,9 @@ def _labels(
         columns |= {name: [np.zeros((0, 3))] for name in ("p1", "p2", "approach0")}
         columns |= {"physics": [np.zeros(0, np.int8)], "object_free": [np.zeros((0, num_approaches), bool)]}
     out = {name: np.concatenate(values) for name, values in columns.items()}
-    # One check of all pairs against all objects: the pair's own object is in the mesh too, which
-    # changes nothing (its analysis mask already holds that object's collisions).
-    objects_mesh = scene_mesh(meshes, poses, []) if meshes else None
+    objects = [(object_surface(m.vertices, m.faces), pose) for m, pose in zip(meshes, poses, strict=True)]
     free = scene_free_mask(
-        gripper, objects_mesh, out["p1"], out["p2"], out["approach0"], out.pop("object_free")
+        gripper, objects, out["p1"], out["p2"], out["approach0"], out.pop("object_free"), out["pair_object"]
     )
     max_angle = np.radians(p["max_approach_angle_deg"])
     ok = executable(out["p1"], out["p2"], out["approach0"], num_approaches, max_angle) if len(free) else free
@@ -150,7 +149,9 @@ def build_scene(work: WorkItem, ctx: ItemContext, timings: dict[str, float]) -> 
         depth = render_depth(world, extrinsics, K, p["width"], p["height"])
     with _timed(timings, "noise"):
         if p["noise"]:
-            depth = kinect_noise(depth, rng, K=K)
+            depth = kinect_noise(
+                depth, rng, K=K, disparity_step_px=p["disparity_step_px"], baseline=p["stereo_baseline"]
+            )
         depth_u2 = depth_to_uint16(depth)
     # Fuse what is stored, so a user re-fusing the stored depth gets the same volumes.
     truncation = p["truncation_voxels"] * p["voxel_size"]

@@ -15,6 +15,7 @@ from datagen.scene_labels import (
     executable,
     fixtures_mesh,
     in_tray_interior,
+    object_surface,
     physics_verdict,
     scene_free_mask,
     scene_mesh,
@@ -57,19 +58,25 @@ def _cube_on_tray_floor(panda, z: float):
 def test_grasp_low_on_an_object_from_above_hits_the_tray(panda):
     p1, p2, a0, object_free = _cube_on_tray_floor(panda, z=0.004)
     assert object_free[0, 0]  # alone, a top-down grasp of the bottom edge clears the cube
-    assert not scene_free_mask(panda, None, p1, p2, a0, object_free)[0, 0]  # fingertips in the floor
+    assert not scene_free_mask(panda, [], p1, p2, a0, object_free)[0, 0]  # fingertips in the floor
     high = _cube_on_tray_floor(panda, z=0.03)
-    assert scene_free_mask(panda, None, *high)[0, 0]  # high on the cube: fingertips clear
+    assert scene_free_mask(panda, [], *high)[0, 0]  # high on the cube: fingertips clear
 
 
 def test_scene_mask_agrees_with_independent_fcl(panda):
     rng = np.random.default_rng(4)
     meshes = [trimesh.creation.box((0.03, 0.05, 0.04)), trimesh.creation.icosphere(radius=0.025)]
-    poses = np.tile(np.eye(4), (2, 1, 1))
-    poses[0, :3, 3] = (0.15, 0.0, FLOOR_Z + 0.02)  # near the +x wall
+    poses = np.stack(
+        [
+            trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0]),  # the box 3 x 4 x 5 cm high
+            trimesh.transformations.rotation_matrix(0.7, [0.3, -0.5, 0.8]),
+        ]
+    )
+    poses[0, :3, 3] = (0.15, 0.0, FLOOR_Z + 0.025)  # near the +x wall
     poses[1, :3, 3] = (0.105, 0.0, FLOOR_Z + 0.025)
     fixtures = fixtures_mesh()
-    others = scene_mesh(meshes[1:], poses[1:], [])
+    # Both objects, each through its own cached hierarchy in its frame; the box is the pairs' own.
+    objects = [(object_surface(m.vertices, m.faces), pose) for m, pose in zip(meshes, poses, strict=True)]
     box = trimesh.remesh.subdivide_to_size(meshes[0].vertices, meshes[0].faces, 0.004)[0]
     p1 = box[rng.choice(len(box), 40, replace=False)]
     p2 = p1.copy()
@@ -79,10 +86,10 @@ def test_scene_mask_agrees_with_independent_fcl(panda):
     p1, p2 = p1[keep], p2[keep]
     a0 = approach0(p2 - p1)
     object_free = free_mask(panda, meshes[0].vertices, meshes[0].faces, p1, p2, a0, A)
-    w1, w2 = to_world(poses[0], p1), to_world(poses[0], p2)
-    free = scene_free_mask(panda, others, w1, w2, a0, object_free)
+    w1, w2, wa0 = to_world(poses[0], p1), to_world(poses[0], p2), a0 @ poses[0, :3, :3].T
+    free = scene_free_mask(panda, objects, w1, w2, wa0, object_free, np.zeros(len(p1), np.int16))
     world = scene_mesh(meshes, poses, [fixtures])
-    frames = approach_frames(w1, w2, a0, A).reshape(-1, 4, 4)
+    frames = approach_frames(w1, w2, wa0, A).reshape(-1, 4, 4)
     openings = np.repeat(panda.opening(np.linalg.norm(w2 - w1, axis=1)), A)
     fcl_hit = collides_fcl(panda, world.vertices, world.faces, frames, openings).reshape(free.shape)
     assert not (free & fcl_hit).any()  # never free where fcl sees a collision
