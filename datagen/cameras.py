@@ -316,6 +316,8 @@ def kinect_noise(
     grazing_deg: float = 80.0,
     grazing_soft_deg: float = 2.0,
     edge: float = 0.02,
+    disparity_step_px: float = 0.125,
+    baseline: float = 0.075,
 ) -> np.ndarray:
     """Kinect-style noise on depth images [..., H, W] (m, 0 = no return); returns float32, same shape.
 
@@ -327,6 +329,10 @@ def kinect_noise(
        (from the clean depth's gradients) drops a pixel with probability
        sigmoid((θ - ``grazing_deg``) / ``grazing_soft_deg``): certain beyond ~85°, rare below 75°;
        silhouette pixels count as grazing.
+    4. Disparity quantisation: a structured-light sensor measures the disparity f·b/z (f: focal
+       length of `K` in px, b = ``baseline`` m) in steps of ``disparity_step_px`` (the Kinect v1
+       reports 1/8 px), so depth comes in steps of z²·step/(f·b): about 1 mm at 0.6 m with this
+       camera. 0 turns it off.
 
     Draws, over the whole array in this order: offsets (2, ..., H, W) normals, axial (..., H, W)
     normals, dropout (..., H, W) uniforms.
@@ -342,6 +348,11 @@ def kinect_noise(
     for i, frame in enumerate(frames):
         shifted = _resample(frame, offsets[0, i], offsets[1, i], edge)
         noisy = shifted + (a + b * (shifted - z0) ** 2) * noise[i]
+        if disparity_step_px > 0:
+            fb = float(K[1, 1]) * baseline
+            with np.errstate(divide="ignore"):  # no return (0) stays 0
+                steps = np.rint(fb / noisy / disparity_step_px)
+                noisy = np.where(steps > 0, fb / (steps * disparity_step_px), 0.0)
         theta = np.degrees(_grazing_angle(frame, K))
         p_drop = 1.0 / (1.0 + np.exp(-(theta - grazing_deg) / grazing_soft_deg))
         keep = (shifted > 0) & (frame > 0) & (draw[i] >= p_drop) & (noisy > 0)

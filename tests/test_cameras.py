@@ -130,8 +130,9 @@ def test_kinect_noise_axial_sigma_dropout_and_determinism():
     W, H = 160, 120
     K = intrinsics(W, H, 42.0)
     flat = np.full((H, W), 0.8, np.float32)
-    noisy = kinect_noise(flat, np.random.default_rng(1), K=K)
-    np.testing.assert_array_equal(noisy, kinect_noise(flat, np.random.default_rng(1), K=K))
+    noisy = kinect_noise(flat, np.random.default_rng(1), K=K, disparity_step_px=0)
+    again = kinect_noise(flat, np.random.default_rng(1), K=K, disparity_step_px=0)
+    np.testing.assert_array_equal(noisy, again)
     sigma = 0.0012 + 0.0019 * (0.8 - 0.4) ** 2
     inner = noisy[5:-5, 5:-5]
     assert (inner > 0).all()
@@ -151,3 +152,19 @@ def test_kinect_noise_axial_sigma_dropout_and_determinism():
     holey = flat.copy()
     holey[50:60, 50:60] = 0
     assert np.all(kinect_noise(holey, np.random.default_rng(4), K=K)[52:58, 52:58] == 0)
+
+
+def test_kinect_noise_quantises_disparity():
+    W, H = 640, 480
+    K = intrinsics(W, H, 42.0)
+    flat = np.full((H, W), 0.6, np.float32)
+    noisy = kinect_noise(flat, np.random.default_rng(5), K=K, disparity_step_px=0.125, baseline=0.075)
+    got = noisy[5:-5, 5:-5].astype(np.float64)
+    steps = K[1, 1] * 0.075 / got / 0.125
+    np.testing.assert_allclose(steps, np.rint(steps), atol=2e-3)  # every depth on the disparity lattice
+    # Steps of z² · 0.125 / (f b): 1 mm at 0.6 m; the noise stays the axial model's, plus step²/12.
+    step = 0.6**2 * 0.125 / (K[1, 1] * 0.075)
+    assert 0.9e-3 < step < 1.05e-3 and len(np.unique(np.rint(steps))) > 5
+    sigma = 0.0012 + 0.0019 * (0.6 - 0.4) ** 2
+    assert abs(got.std() / np.sqrt(sigma**2 + step**2 / 12) - 1.0) < 0.05
+    assert abs(got.mean() - 0.6) < 0.1 * sigma
