@@ -153,11 +153,12 @@ def bench_scenes(num_objects: int = 20) -> str:
 
 
 def bench_loader(directory: str = "data/quickstart", num_pairs: int = 512, repeat: int = 5) -> str:
-    """Training items/s from a dataset's samples shards on one core, next to the raw h5py read of the TSDF."""
+    """Training items/s from a dataset's samples shards on one core: the numpy iterator, the
+    PyTorch Dataset (if torch is installed), and the raw h5py read of the TSDF alone."""
     import h5py
     import numpy as np
 
-    from datagen.loaders import iter_samples, sample_index, training_item
+    from datagen.loaders import iter_samples, sample_index, torch_dataset, training_item
 
     index = sample_index(Path(directory))
     if not index:
@@ -170,17 +171,34 @@ def bench_loader(directory: str = "data/quickstart", num_pairs: int = 512, repea
             training_item(sample, num_pairs, rng)
             count += 1
     loader_s = time.perf_counter() - started
+    files = {path: h5py.File(path) for path, _ in index}
     started = time.perf_counter()
     for _ in range(repeat):
         for path, key in index:
-            with h5py.File(path) as f:
-                f["samples"][key]["tsdf"][()]
+            files[path]["samples"][key]["tsdf"][()]
     raw_s = time.perf_counter() - started
-    return (
-        f"bench loader ({directory}, one core): {count / loader_s:.0f} items/s "
-        f"({count} items, {num_pairs} pairs each); "
-        f"raw h5py read of the TSDF alone: {count / raw_s:.0f} items/s"
-    )
+    for f in files.values():
+        f.close()
+    with h5py.File(index[0][0]) as f:
+        tsdf = f["samples"][index[0][1]]["tsdf"]
+        layout = f"{tsdf.compression or 'uncompressed'} {tsdf.dtype} {tsdf.shape}"
+    lines = [
+        f"bench loader ({directory}, one core, {len(index)} samples x {repeat}, {num_pairs} pairs each, "
+        f"TSDF {layout})",
+        f"  numpy iterator (iter_samples + training_item): {count / loader_s:.0f} items/s",
+    ]
+    try:
+        dataset = torch_dataset(Path(directory), split=None, num_pairs=num_pairs)
+    except ImportError:
+        lines.append("  torch Dataset: torch not installed")
+    else:
+        started = time.perf_counter()
+        for _ in range(repeat):
+            for i in range(len(dataset)):
+                dataset[i]
+        lines.append(f"  torch Dataset (__getitem__): {count / (time.perf_counter() - started):.0f} items/s")
+    lines.append(f"  raw h5py read of the TSDF alone (files open): {count / raw_s:.0f} items/s")
+    return "\n".join(lines)
 
 
 BENCHES = {

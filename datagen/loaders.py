@@ -64,10 +64,12 @@ def balanced_pairs(
 
 
 def training_item(sample: dict[str, Any], num_pairs: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
-    """A fixed-size training item: volume [1,X,Y,Z] f4, contacts (voxel coordinates), label, pattern, mask."""
+    """A fixed-size training item: volume [1,X,Y,Z] (float16 as stored: convert on the device, where
+    it is free, not here, where it would cost more than the read), contacts (voxel coordinates),
+    label, pattern, mask."""
     index, mask = balanced_pairs(sample["label"], num_pairs, rng)
     return {
-        "tsdf": sample["tsdf"].astype(np.float32)[None],
+        "tsdf": sample["tsdf"][None],
         "p1_voxel": sample["p1_voxel"][index],
         "p2_voxel": sample["p2_voxel"][index],
         "label": sample["label"][index] & mask,
@@ -88,6 +90,10 @@ def torch_dataset(directory: Path, split: str | None = "train", num_pairs: int =
         def __init__(self) -> None:
             self.index = sample_index(directory, split)
             self.epoch = 0
+            self.readers: dict[Path, ShardReader] = {}  # opened lazily, per DataLoader worker
+
+        def __getstate__(self) -> dict[str, Any]:
+            return {**self.__dict__, "readers": {}}  # open HDF5 files do not cross processes
 
         def set_epoch(self, epoch: int) -> None:
             self.epoch = epoch
@@ -97,8 +103,9 @@ def torch_dataset(directory: Path, split: str | None = "train", num_pairs: int =
 
         def __getitem__(self, i: int) -> dict[str, Any]:
             path, key = self.index[i]
-            with ShardReader(path, *SAMPLES) as reader:
-                item = reader[key]
+            if path not in self.readers:
+                self.readers[path] = ShardReader(path, *SAMPLES)
+            item = self.readers[path][key]
             rng = np.random.default_rng([seed, i, self.epoch])
             sample = {**item["datasets"], **item["attrs"]}
             return {

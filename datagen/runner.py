@@ -96,7 +96,11 @@ def run_shard(task: ShardTask) -> dict[str, Any]:
         **stage.shard_attrs(manifest),
     }
     path = write_shard(
-        directory / rel, group=stage.group, items=items, attrs=attrs, compression=stage.compression
+        directory / rel,
+        group=stage.group,
+        items=items,
+        attrs=attrs,
+        compression=stage.shard_compression(manifest),
     )
     entry = {
         "stage": stage.name,

@@ -51,7 +51,7 @@ def _is_numeric_sequence(value: Any) -> bool:
 def _write_dataset(group: h5py.Group, name: str, array: np.ndarray, compression: str) -> None:
     array = np.asarray(array)
     kwargs: dict[str, Any] = {"track_times": False}
-    if array.size >= _CHUNK_MIN_ELEMENTS and array.ndim > 0:
+    if compression != "none" and array.size >= _CHUNK_MIN_ELEMENTS and array.ndim > 0:
         kwargs.update(chunks=True, compression=compression, shuffle=True)
         if compression == "gzip":
             kwargs["compression_opts"] = 4
@@ -69,7 +69,9 @@ def write_shard(
     """Write `items` into the shard `path` atomically; return the path.
 
     `attrs` are the root attributes (schema, schema_version, stage, ...). Item keys are written in
-    sorted order so the file layout does not depend on the order work finished in.
+    sorted order so the file layout does not depend on the order work finished in. `compression`
+    of the big arrays: "gzip" or "lzf" (chunked, with shuffle) or "none" (contiguous: the
+    fastest reads, as big as the data).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -76,7 +76,8 @@ class Stage:
     input stage; process(item, ctx) -> Item;
     shard_attrs(manifest) -> extra root attributes (thresholds, gripper name, ...);
     record_extra(manifest, items) -> entries the record keeps for the stage (e.g. the splits);
-    compression: of its big arrays, 'gzip' (small files) or 'lzf' (fast reads, for training data).
+    compression: of its big arrays, 'gzip' (small files), 'lzf' or 'none' (fast reads, for
+    training data), or a function of the manifest giving one of them.
     """
 
     name: str
@@ -89,8 +90,11 @@ class Stage:
     process: Callable[[WorkItem, ItemContext], Item]
     shard_attrs: Callable[[dict[str, Any]], dict[str, Any]] = lambda manifest: {}
     keyed_inputs: bool = True
-    compression: str = "gzip"
+    compression: str | Callable[[dict[str, Any]], str] = "gzip"
     record_extra: Callable[[dict[str, Any], list[WorkItem]], dict[str, Any]] | None = None
 
     def params(self, manifest: dict[str, Any]) -> dict[str, Any]:
         return manifest[self.name]
+
+    def shard_compression(self, manifest: dict[str, Any]) -> str:
+        return self.compression(manifest) if callable(self.compression) else self.compression

@@ -118,6 +118,7 @@ def test_balanced_draw_and_padding_mask():
     sample |= {"p1_voxel": np.zeros((110, 3), np.float32), "p2_voxel": np.zeros((110, 3), np.float32)}
     item = training_item(sample, 32, np.random.default_rng(1))
     assert item["tsdf"].shape == (1, 4, 4, 4) and item["label"].sum() == 10 and item["mask"].all()
+    assert item["tsdf"].dtype == np.float16  # as stored; the trainer converts on its device
 
 
 def test_readme_h5py_snippet_runs_on_a_samples_shard(ctx, tmp_path, capsys):

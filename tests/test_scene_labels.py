@@ -97,6 +97,15 @@ def test_scene_mask_agrees_with_independent_fcl(panda):
     assert free.any() and (object_free & ~free).any()  # the sample holds both outcomes
 
 
+def test_object_surface_is_built_once_per_mesh_content():
+    box = trimesh.creation.box((0.03, 0.05, 0.04))
+    first = object_surface(box.vertices, box.faces)
+    assert object_surface(box.vertices.copy(), box.faces.copy()) is first  # same content: kept
+    moved = object_surface(box.vertices + 0.01, box.faces)
+    assert moved is not first and np.allclose(moved.centre, first.centre + 0.01)
+    assert object_surface(np.zeros((0, 3)), np.zeros((0, 3), np.int64)) is None
+
+
 def test_executable_means_pointing_down():
     p1, p2 = np.array([[0.0, -0.02, 0.0]]), np.array([[0.0, 0.02, 0.0]])
     a0 = approach0(p2 - p1)

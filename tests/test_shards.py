@@ -78,6 +78,18 @@ def test_big_arrays_are_chunked_and_compressed(tmp_path, items):
         assert ds.compression == "gzip" and ds.shuffle and ds.chunks is not None
 
 
+def test_uncompressed_shards_are_contiguous_with_the_same_content(tmp_path, items):
+    gzip = write_shard(tmp_path / "g.h5", group="objects", items=items, attrs=ATTRS)
+    none = write_shard(tmp_path / "n.h5", group="objects", items=items, attrs=ATTRS, compression="none")
+    with h5py.File(none) as f:
+        ds = f["objects/s.a/vertices"]
+        assert ds.compression is None and ds.chunks is None
+    assert content_hash(none) == content_hash(gzip)  # the hash is of the content, not the storage
+    with ShardReader(none, "datagen.objects", 1) as reader:
+        got = reader["s.a"]["datasets"]["vertices"]
+    np.testing.assert_array_equal(got, items["s.a"]["datasets"]["vertices"])
+
+
 def test_same_content_gives_same_hashes_and_bytes(tmp_path, items):
     a = write_shard(tmp_path / "a.h5", group="objects", items=items, attrs=ATTRS)
     reordered = dict(reversed(list(items.items())))
