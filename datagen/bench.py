@@ -137,6 +137,7 @@ def bench_scenes(num_objects: int = 20) -> str:
         started = time.perf_counter()
         render_depth_pybullet(world, ds["extrinsics"], ds["intrinsics"], width, height)
         pybullet_s = time.perf_counter() - started
+        integrate_s, integrated = _raw_integration(item, manifest["scenes"])
     lines = [
         f"bench scenes (one core): {len(ds['object_ids'])} objects kept of {num_objects}, "
         f"{len(ds['extrinsics'])} views {width}x{height}, {len(ds['tsdf'])} snapshots, "
@@ -147,9 +148,43 @@ def bench_scenes(num_objects: int = 20) -> str:
         f"  first scene of a worker (hierarchies of its objects built): {cold_total:.2f} s, labels "
         f"{cold['labels']:.2f} s ({cold['labels'] / cold_total:.0%}); same content both times: {same}",
         f"  raw PyBullet TinyRenderer on the same scene and views: {pybullet_s:.2f} s",
+        f"  raw Open3D UniformTSDFVolume.integrate of the same {integrated} frames: {integrate_s:.2f} s",
         f"  scene shard on disk: {size_mb:.2f} MB",
     ]
     return "\n".join(lines)
+
+
+def _raw_integration(item: dict, params: dict) -> tuple[float, int]:
+    """Seconds of Open3D's own integrate calls alone for a scene's fused frames (no snapshots)."""
+    import numpy as np
+    import open3d as o3d
+
+    from datagen.cameras import uint16_to_depth
+
+    ds, at = item["datasets"], item["attrs"]
+    depth = uint16_to_depth(ds["depth"])
+    K, frames = ds["intrinsics"], int(ds["snapshot_frames"][-1])
+    T, H, W = depth.shape
+    res = max(ds["tsdf"].shape[1:])
+    volume = o3d.pipelines.integration.UniformTSDFVolume(
+        length=res * float(at["voxel_size"]),
+        resolution=res,
+        sdf_trunc=float(at["truncation"]),
+        color_type=o3d.pipelines.integration.TSDFVolumeColorType.NoColor,
+        origin=np.asarray(at["volume_origin"], np.float64).reshape(3, 1),
+    )
+    intrinsic = o3d.camera.PinholeCameraIntrinsic(W, H, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+    blank = o3d.geometry.Image(np.zeros((H, W, 3), np.uint8))
+    images = [
+        o3d.geometry.RGBDImage.create_from_color_and_depth(
+            blank, o3d.geometry.Image(np.ascontiguousarray(depth[n])), 1.0, np.inf, False
+        )
+        for n in range(frames)
+    ]
+    started = time.perf_counter()
+    for n in range(frames):
+        volume.integrate(images[n], intrinsic, np.linalg.inv(ds["extrinsics"][n]))
+    return time.perf_counter() - started, frames
 
 
 def bench_loader(directory: str = "data/quickstart", num_pairs: int = 512, repeat: int = 5) -> str:
