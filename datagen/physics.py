@@ -56,7 +56,6 @@ __all__ = [
     "hand_spec",
     "mat_to_quat",
     "object_initial_pose",
-    "quat_to_mat",
 ]
 
 Vec3 = tuple[float, float, float]
@@ -779,18 +778,3 @@ def mat_to_quat(R: np.ndarray) -> np.ndarray:
         mujoco.mju_mat2Quat(q[i], r.ravel())
     q *= np.where(q[:, :1] < 0, -1.0, 1.0)
     return q / np.linalg.norm(q, axis=1, keepdims=True)
-
-
-def quat_to_mat(q: np.ndarray) -> np.ndarray:
-    """Rotation matrices [...,3,3] of quaternions wxyz [...,4] (normalised here)."""
-    q = np.asarray(q, np.float64)
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack(
-        [
-            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-        ],
-        -2,
-    )
