@@ -137,7 +137,7 @@ def bench_scenes(num_objects: int = 20) -> str:
         started = time.perf_counter()
         render_depth_pybullet(world, ds["extrinsics"], ds["intrinsics"], width, height)
         pybullet_s = time.perf_counter() - started
-        integrate_s, integrated = _raw_integration(item, manifest["scenes"])
+        integrate_s, integrated = _raw_integration(item)
     lines = [
         f"bench scenes (one core): {len(ds['object_ids'])} objects kept of {num_objects}, "
         f"{len(ds['extrinsics'])} views {width}x{height}, {len(ds['tsdf'])} snapshots, "
@@ -154,33 +154,25 @@ def bench_scenes(num_objects: int = 20) -> str:
     return "\n".join(lines)
 
 
-def _raw_integration(item: dict, params: dict) -> tuple[float, int]:
+def _raw_integration(item: dict) -> tuple[float, int]:
     """Seconds of Open3D's own integrate calls alone for a scene's fused frames (no snapshots)."""
     import numpy as np
-    import open3d as o3d
 
     from datagen.cameras import uint16_to_depth
+    from datagen.tsdf import open3d_integration
 
     ds, at = item["datasets"], item["attrs"]
     depth = uint16_to_depth(ds["depth"])
-    K, frames = ds["intrinsics"], int(ds["snapshot_frames"][-1])
-    T, H, W = depth.shape
-    res = max(ds["tsdf"].shape[1:])
-    volume = o3d.pipelines.integration.UniformTSDFVolume(
-        length=res * float(at["voxel_size"]),
-        resolution=res,
-        sdf_trunc=float(at["truncation"]),
-        color_type=o3d.pipelines.integration.TSDFVolumeColorType.NoColor,
-        origin=np.asarray(at["volume_origin"], np.float64).reshape(3, 1),
+    frames = int(ds["snapshot_frames"][-1])
+    volume, intrinsic, frame = open3d_integration(
+        ds["intrinsics"],
+        depth.shape[1:],
+        float(at["voxel_size"]),
+        at["volume_origin"],
+        max(ds["tsdf"].shape[1:]),
+        float(at["truncation"]),
     )
-    intrinsic = o3d.camera.PinholeCameraIntrinsic(W, H, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
-    blank = o3d.geometry.Image(np.zeros((H, W, 3), np.uint8))
-    images = [
-        o3d.geometry.RGBDImage.create_from_color_and_depth(
-            blank, o3d.geometry.Image(np.ascontiguousarray(depth[n])), 1.0, np.inf, False
-        )
-        for n in range(frames)
-    ]
+    images = [frame(depth[n]) for n in range(frames)]
     started = time.perf_counter()
     for n in range(frames):
         volume.integrate(images[n], intrinsic, np.linalg.inv(ds["extrinsics"][n]))

@@ -21,7 +21,8 @@ each depth pixel updates the voxels that project to it with the projective dista
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -50,6 +51,42 @@ def voxel_centers(
     return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
 
 
+def open3d_integration(
+    K: np.ndarray,
+    image_shape: Sequence[int],
+    voxel: float,
+    origin: Sequence[float],
+    resolution: int,
+    truncation: float,
+) -> tuple[Any, Any, Callable[[np.ndarray], Any]]:
+    """Open3D's pieces for fusing depth images (H, W) = `image_shape` of a camera `K` into a cube
+    of `resolution`³ voxels of `voxel` m from `origin`: (UniformTSDFVolume, its
+    PinholeCameraIntrinsic, a function making the RGBDImage of one depth frame [H,W] in m)."""
+    import open3d as o3d
+
+    H, W = (int(n) for n in image_shape)
+    intrinsic = o3d.camera.PinholeCameraIntrinsic(W, H, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+    volume = o3d.pipelines.integration.UniformTSDFVolume(
+        length=resolution * voxel,
+        resolution=resolution,
+        sdf_trunc=truncation,
+        color_type=o3d.pipelines.integration.TSDFVolumeColorType.NoColor,
+        origin=np.asarray(origin, np.float64).reshape(3, 1),
+    )
+    blank = o3d.geometry.Image(np.zeros((H, W, 3), np.uint8))  # NoColor volumes ignore it
+
+    def frame(depth: np.ndarray) -> Any:
+        return o3d.geometry.RGBDImage.create_from_color_and_depth(
+            blank,
+            o3d.geometry.Image(np.ascontiguousarray(depth, dtype=np.float32)),
+            depth_scale=1.0,
+            depth_trunc=np.inf,
+            convert_rgb_to_intensity=False,
+        )
+
+    return volume, intrinsic, frame
+
+
 def fuse_snapshots(
     depth: np.ndarray,
     K: np.ndarray,
@@ -70,8 +107,6 @@ def fuse_snapshots(
 
     Returns ``(tsdf [S,X,Y,Z] float16 in [-1, 1], unobserved = 1; weight [S,X,Y,Z] uint8)``.
     """
-    import open3d as o3d
-
     depth = np.asarray(depth, np.float32)
     poses = np.asarray(extrinsics, np.float64)
     frames = [int(n) for n in snapshot_frames]
@@ -85,28 +120,12 @@ def fuse_snapshots(
     X, Y, Z = (int(n) for n in shape)
     res = max(X, Y, Z)
     K = np.asarray(K, np.float64)
-    T, H, W = depth.shape
-    intrinsic = o3d.camera.PinholeCameraIntrinsic(W, H, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
-    volume = o3d.pipelines.integration.UniformTSDFVolume(
-        length=res * voxel,
-        resolution=res,
-        sdf_trunc=trunc,
-        color_type=o3d.pipelines.integration.TSDFVolumeColorType.NoColor,
-        origin=np.asarray(origin, np.float64).reshape(3, 1),
-    )
-    blank = o3d.geometry.Image(np.zeros((H, W, 3), np.uint8))  # NoColor volumes ignore it
+    volume, intrinsic, frame = open3d_integration(K, depth.shape[1:], voxel, origin, res, trunc)
     tsdf = np.empty((len(frames), X, Y, Z), np.float16)
     weight = np.empty((len(frames), X, Y, Z), np.uint8)
     s = 0
     for n in range(frames[-1]):
-        rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
-            blank,
-            o3d.geometry.Image(np.ascontiguousarray(depth[n])),
-            depth_scale=1.0,
-            depth_trunc=np.inf,
-            convert_rgb_to_intensity=False,
-        )
-        volume.integrate(rgbd, intrinsic, np.linalg.inv(poses[n]))
+        volume.integrate(frame(depth[n]), intrinsic, np.linalg.inv(poses[n]))
         if n + 1 == frames[s]:
             # Open3D's linear voxel index is i·res² + j·res + k: C order over (x, y, z).
             grid = np.asarray(volume.extract_volume_tsdf()).reshape(res, res, res, 2)[:X, :Y, :Z]
