@@ -344,12 +344,12 @@ def kinect_noise(
     noise = rng.standard_normal(frames.shape)
     draw = rng.random(frames.shape)
     a, b, z0 = axial
+    fb = float(K[1, 1]) * baseline  # disparity = fb / z, px
     out = np.empty(frames.shape, np.float32)
     for i, frame in enumerate(frames):
         shifted = _resample(frame, offsets[0, i], offsets[1, i], edge)
         noisy = shifted + (a + b * (shifted - z0) ** 2) * noise[i]
         if disparity_step_px > 0:
-            fb = float(K[1, 1]) * baseline
             with np.errstate(divide="ignore"):  # no return (0) stays 0
                 steps = np.rint(fb / noisy / disparity_step_px)
                 noisy = np.where(steps > 0, fb / (steps * disparity_step_px), 0.0)

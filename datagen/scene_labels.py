@@ -112,7 +112,8 @@ def object_surface(vertices: np.ndarray, faces: np.ndarray) -> Surface | None:
     """`prepare_surface` of an object mesh (object frame), kept for the next scenes (LRU)."""
     vertices = np.ascontiguousarray(vertices)
     faces = np.ascontiguousarray(faces)
-    digest = hashlib.sha1(b"%s|%s|" % (vertices.dtype.str.encode(), faces.dtype.str.encode()))
+    header = f"{vertices.dtype.str}{vertices.shape}|{faces.dtype.str}{faces.shape}|"
+    digest = hashlib.sha1(header.encode())
     digest.update(vertices.tobytes())
     digest.update(faces.tobytes())
     key = digest.digest()
