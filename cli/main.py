@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from datagen.errors import DatagenError
+from datagen.errors import DatagenError, storage_error
 
 
 def _add_run_options(p: argparse.ArgumentParser) -> None:
@@ -16,10 +16,26 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--backend", choices=["local", "dask"], default="local")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address for --backend dask")
     p.add_argument("--retry-failed", action="store_true", help="redo the shards that hold failed items")
+    p.add_argument(
+        "--update",
+        action="store_true",
+        help="the inputs changed (a mesh added, edited or removed): redo exactly the affected items and "
+        "everything downstream of them, instead of refusing",
+    )
+    p.add_argument(
+        "--repair",
+        action="store_true",
+        help="re-verify every shard (sha256, content hash, schema) and redo those that fail",
+    )
+    p.add_argument(
+        "--rebuild-record",
+        action="store_true",
+        help="DIR has shards but lost dataset.json: re-adopt the shards that verify, redo the rest",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
-def _run(manifest: dict, args: argparse.Namespace) -> int:
+def _run(manifest: dict, args: argparse.Namespace, base=None) -> int:
     from datagen.runner import run
 
     record = run(
@@ -30,6 +46,10 @@ def _run(manifest: dict, args: argparse.Namespace) -> int:
         backend=args.backend,
         scheduler=args.scheduler,
         retry_failed=args.retry_failed,
+        update=args.update,
+        repair=args.repair,
+        rebuild_record=args.rebuild_record,
+        base=base,
         progress=not args.no_progress,
     )
     if record.failed:
@@ -50,9 +70,12 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_regenerate(args: argparse.Namespace) -> int:
+    from datagen.manifest import check_manifest
     from datagen.record import Record
 
-    return _run(Record.load(args.record).manifest, args)
+    record = Record.load(args.record)
+    check_manifest(record.manifest, str(record.path))
+    return _run(record.manifest, args, base=record)
 
 
 def cmd_status(args: argparse.Namespace) -> int:
@@ -69,7 +92,10 @@ def cmd_verify(args: argparse.Namespace) -> int:
     for problem in problems:
         print(problem)
     if problems:
+        from datagen.verify import repair_command
+
         print(f"verify: {len(problems)} problem(s) in {checked} shard(s)")
+        print(f"to delete and redo exactly those shards: {repair_command(args.dir)}")
         return 1
     print(f"verify: {checked} shard(s) intact")
     return 0
@@ -106,6 +132,9 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="datagen", description=__doc__)
+    parser.add_argument(
+        "--debug", action="store_true", help="show the traceback of an error (may follow any command)"
+    )
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("run", help="run a manifest's stages whose outputs are missing (resumable)")
@@ -150,15 +179,29 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv  # accepted anywhere on the line, for every command
+    args = build_parser().parse_args(["--debug", *(a for a in argv if a != "--debug")] if debug else argv)
     try:
         return args.func(args)
-    except DatagenError as exc:
-        print(f"datagen: error: {exc}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print("datagen: interrupted; rerun the same command to resume", file=sys.stderr)
         return 130
+    except Exception as exc:
+        if debug:
+            raise
+        print(f"datagen: error: {_message(exc)}", file=sys.stderr)
+        return 2
+
+
+def _message(exc: Exception) -> str:
+    """One line (plus a list, for changed inputs) saying what failed, where, and what to do."""
+    if isinstance(exc, DatagenError):
+        return str(exc)
+    if isinstance(exc, OSError):
+        return str(storage_error(exc))
+    name = type(exc).__name__
+    return f"internal error, {name}: {exc} (rerun with --debug for the traceback, and report it)"
 
 
 if __name__ == "__main__":

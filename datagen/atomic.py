@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 from pathlib import Path
+
+from datagen.errors import storage_error
 
 TMP_SUFFIX = ".tmp"
 
@@ -15,9 +18,15 @@ def temporary_path(path: Path) -> Path:
 
 
 def write_text_atomic(path: Path, text: str) -> None:
+    """Replace `path` by `text`; on a full or read-only disk the old file stays and StorageError says why."""
     tmp = temporary_path(path)
-    with open(tmp, "w") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        raise storage_error(exc, path) from None

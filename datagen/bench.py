@@ -117,10 +117,13 @@ def bench_scenes(num_objects: int = 20) -> str:
         # scenes reuse it (warm, the steady state of a run: objects recur across scenes).
         runs = []
         for _ in range(2):
-            ctx = ItemContext(manifest["scenes"], manifest, item_rng(1, "scenes", "bench"), inputs)
+            work = WorkItem("bench", {"num_objects": num_objects})
+            available = {d: sorted(inputs.locations[d]) for d in deps}
+            reads = get_stage("scenes").item_reads(work, available, manifest)
+            ctx = ItemContext(manifest["scenes"], manifest, item_rng(1, "scenes", "bench"), inputs, reads)
             timings: dict[str, float] = {}
             started = time.perf_counter()
-            item = build_scene(WorkItem("bench", {"num_objects": num_objects}), ctx, timings)
+            item = build_scene(work, ctx, timings)
             runs.append((time.perf_counter() - started, timings, item))
         (cold_total, cold, first), (total, timings, item) = runs
         same = all(np.array_equal(first["datasets"][k], v) for k, v in item["datasets"].items())

@@ -160,6 +160,20 @@ def grasp_frame(p1: np.ndarray, p2: np.ndarray, approach: np.ndarray) -> np.ndar
     return frames
 
 
+def builtin_grippers() -> list[str]:
+    """Names of the grippers shipped in `datagen/grippers/`."""
+    files = resources.files("datagen.grippers").iterdir()
+    return sorted(p.name.removesuffix(".json") for p in files if p.name.endswith(".json"))
+
+
+def gripper_path(name_or_path: str | Path) -> Path:
+    """The JSON file of a gripper: a built-in name, or a path ending in .json (relative to the cwd)."""
+    path = Path(name_or_path)
+    if path.suffix != ".json":
+        path = Path(str(resources.files("datagen.grippers").joinpath(f"{name_or_path}.json")))
+    return path.resolve()
+
+
 @cache
 def load_gripper(name_or_path: str | Path = "panda") -> Gripper:
     """Load a gripper by built-in name (`datagen/grippers/<name>.json`) or from a JSON file path.
@@ -167,9 +181,7 @@ def load_gripper(name_or_path: str | Path = "panda") -> Gripper:
     Loaded once per process: every stage shares one (frozen) definition, and the free mask's
     per-gripper tables are built once.
     """
-    path = Path(name_or_path)
-    if path.suffix != ".json":
-        path = Path(str(resources.files("datagen.grippers").joinpath(f"{name_or_path}.json")))
+    path = gripper_path(name_or_path)
     if not path.is_file():
         raise DatagenError(f"gripper {name_or_path!r}: no such definition ({path})")
     spec = json.loads(path.read_text())

@@ -29,7 +29,26 @@ def load_manifest(path: str | Path) -> dict[str, Any]:
         raise ManifestError(f"{path}: manifest not found") from exc
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ManifestError(f"{path}: not valid TOML ({exc})") from exc
-    return resolve_manifest(data, source=str(path), base_dir=path.resolve().parent)
+    manifest = resolve_manifest(data, source=str(path), base_dir=path.resolve().parent)
+    check_manifest(manifest, str(path))
+    return manifest
+
+
+def check_manifest(manifest: dict[str, Any], source: str) -> None:
+    """What the schema cannot check (e.g. that the gripper file exists), by each stage's `check`.
+
+    Raises ManifestError naming `source` (the manifest, or the record it came from) and the key.
+    """
+    from datagen.stages import get_stage
+
+    problems = []
+    for name in manifest["dataset"]["stages"]:
+        check = get_stage(name).check
+        if check is not None:
+            problems += check(manifest)
+    if problems:
+        more = f" (and {len(problems) - 1} more problem(s))" if len(problems) > 1 else ""
+        raise ManifestError(f"{source}: {problems[0]}{more}")
 
 
 def manifest_hash(manifest: dict[str, Any]) -> str:

@@ -72,6 +72,9 @@ HOUSEHOLD: tuple[tuple[str, str, float | tuple[float, float, float], str], ...] 
 # URDF scale, 1.5 m), toys/shape_sorter and toys/concave_box (0.4 m and 2 m), cube.obj and the
 # sphere meshes (plain primitives, already in the primitives set).
 
+#: Largest extent (m) of a graspable object, loosely: outside it a mesh file is refused.
+GRASPABLE_EXTENT = (0.005, 1.0)
+
 _NAME_OK = re.compile(r"[^A-Za-z0-9_.-]")
 _URDF_SCALE = re.compile(r"<mesh\b[^>]*\bscale\s*=\s*\"([^\"]+)\"")
 
@@ -226,6 +229,24 @@ def _folder(name: str, folder: Path, scale: float, fit: float) -> list[ObjectSou
     return out
 
 
+def _check_graspable(extents: np.ndarray, src: ObjectSource, path: Path, scale: float) -> None:
+    """Refuse a mesh whose largest extent (m, after scaling) is outside `GRASPABLE_EXTENT`.
+
+    Far outside it, the file is almost surely in other units than metres (a 120 mm mug stored in
+    millimetres is 120 m), and remeshing it would fail later with a less telling message.
+    """
+    low, high = GRASPABLE_EXTENT
+    if low <= float(extents[-1]) <= high:
+        return
+    sizes = " x ".join(f"{e:.3g}" for e in extents)
+    raise ItemError(
+        f"{path}: {sizes} m at scale {scale:g}, outside the graspable range {low * 1000:g} mm to "
+        f"{high:g} m (the file is probably in other units): set `scale` of the set {src.set!r} in "
+        "the manifest's [[objects.sets]] (e.g. scale = 0.001 for a file in millimetres), or its "
+        "fit_middle_extent"
+    )
+
+
 def enumerate_set(spec: dict, base_dir: Path) -> list[ObjectSource]:
     """The objects of one set spec, in a deterministic order.
 
@@ -325,6 +346,7 @@ def build_object(
         if not middle > 0:
             raise ItemError(f"{path}: cannot fit the middle extent of a flat mesh")
         scale = src.fit_middle_extent / middle
+    _check_graspable(sorted_extents(mesh) * scale, src, path, scale)
     prepared = prepare_mesh(
         mesh, source=str(path), scale=scale, max_edge=max_edge, max_faces=max_faces, **limits
     )

@@ -98,14 +98,15 @@ def write_shard(
     return path
 
 
-def _hash_attrs(h: Any, obj: h5py.HLObject) -> None:
+def _hash_attrs(hashers: list[Any], obj: h5py.HLObject) -> None:
     for key in sorted(obj.attrs):
         value = obj.attrs[key]
-        h.update(b"A" + key.encode())
-        if isinstance(value, np.ndarray):
-            h.update(str(value.dtype).encode() + str(value.shape).encode() + value.tobytes())
-        else:
-            h.update(repr(value).encode())
+        for h in hashers:
+            h.update(b"A" + key.encode())
+            if isinstance(value, np.ndarray):
+                h.update(str(value.dtype).encode() + str(value.shape).encode() + value.tobytes())
+            else:
+                h.update(repr(value).encode())
 
 
 def content_hash(path: Path) -> str:
@@ -114,23 +115,48 @@ def content_hash(path: Path) -> str:
     Unlike the file's sha256 it ignores HDF5's internal layout, so equal content gives an equal hash
     even where the library lays bytes out differently.
     """
+    return content_hashes(path)[0]
+
+
+def content_hashes(path: Path) -> tuple[str, dict[str, str]]:
+    """(content hash of the shard, {item key: content hash of that item}), in one pass over the file.
+
+    An item's hash covers its group alone (names relative to it, datasets, attributes), so an item
+    has the same hash in whatever shard it is written; the runner tracks inputs by these.
+    """
     h = hashlib.sha256()
+    items: dict[str, Any] = {}
     try:
         with h5py.File(path, "r") as f:
-            _hash_attrs(h, f)
+            _hash_attrs([h], f)
+            group = _group_of(f)
 
             def visit(name: str, obj: h5py.HLObject) -> None:
-                h.update(b"N" + name.encode())
+                hashers = [(h, name)]
+                top, _, rest = name.partition("/")
+                if top == group and rest:
+                    key, _, inner = rest.partition("/")
+                    item = items.setdefault(key, hashlib.sha256())
+                    if inner:
+                        hashers.append((item, inner))
+                    else:
+                        _hash_attrs([item], obj)
+                        h.update(b"N" + name.encode())
+                        _hash_attrs([h], obj)
+                        return
+                for hasher, label in hashers:
+                    hasher.update(b"N" + label.encode())
                 if isinstance(obj, h5py.Dataset):
-                    data = obj[()]
-                    h.update(str(obj.dtype).encode() + str(obj.shape).encode())
-                    h.update(np.ascontiguousarray(data).tobytes())
-                _hash_attrs(h, obj)
+                    data = np.ascontiguousarray(obj[()])
+                    for hasher, _ in hashers:
+                        hasher.update(str(obj.dtype).encode() + str(obj.shape).encode())
+                        hasher.update(data.tobytes())
+                _hash_attrs([hasher for hasher, _ in hashers], obj)
 
             _visit_sorted(f, visit)
     except (OSError, KeyError, RuntimeError) as exc:
         raise ShardError(f"{path}: cannot read shard ({exc})") from exc
-    return h.hexdigest()
+    return h.hexdigest(), {key: item.hexdigest() for key, item in sorted(items.items())}
 
 
 def _visit_sorted(group: h5py.Group, fn: Any, prefix: str = "") -> None:

@@ -7,9 +7,12 @@ from pathlib import Path
 
 import trimesh
 
+from datagen.errors import DatagenError
 from datagen.preview import object_png, scene_glb, scene_png
 from datagen.record import Record
 from datagen.scene_labels import scene_mesh
+from datagen.shards import ShardReader
+from datagen.stages import get_stage
 from datagen.stats import iter_items
 
 
@@ -50,10 +53,18 @@ def show(directory: Path, out: Path, *, objects: int = 4, scenes: int = 2) -> li
 def export_glb(directory: Path, scene_id: str, path: Path) -> Path:
     """The scene's posed objects, the tray and its pairs (green positive, red negative) as a .glb."""
     record = Record.load(directory)
-    scenes = dict(iter_items(record, "scenes"))
-    if scene_id not in scenes:
-        raise KeyError(f"{directory}: no scene {scene_id!r} (have {', '.join(sorted(scenes)[:5])}, ...)")
-    ds = scenes[scene_id]["datasets"]
+    where = record.item_locations("scenes")
+    if scene_id not in where:
+        have = sorted(where)
+        listed = ", ".join(have[:5]) + (", ..." if len(have) > 5 else "") if have else "none"
+        raise DatagenError(
+            f"{record.directory}: no scene {scene_id!r} in this dataset ({len(have)} scenes: {listed}); "
+            f"`datagen status {record.directory}` counts them, and {record.path} lists every id "
+            "(\"splits\", and each scenes shard's \"items\")"
+        )
+    stage = get_stage("scenes")
+    with ShardReader(record.directory / where[scene_id]["path"], stage.schema, stage.schema_version) as shard:
+        ds = shard[scene_id]["datasets"]
     objects = dict(iter_items(record, "objects"))
     meshes = []
     for key, pose in zip(ds["object_ids"], ds["object_poses"], strict=True):

@@ -1,7 +1,8 @@
 """What a pipeline stage is to the runner: a planner of work items and a per-item function.
 
 A stage module in `stages/` builds one `Stage`. `plan` lists the work items of a dataset in a
-deterministic order (the runner cuts that list into shards of `shard_size`); `process` turns one
+deterministic order (the runner cuts that list into shards of `shard_size` and keeps each item in
+its shard from then on); `reads` says which input items each item reads; `process` turns one
 item into the datasets and attributes of its group in the output shard.
 """
 
@@ -14,16 +15,21 @@ from typing import Any
 
 import numpy as np
 
-from datagen.errors import ItemError
+from datagen.errors import InputFailed
 from datagen.shards import Item, ShardReader
 
 
 @dataclass(frozen=True)
 class WorkItem:
-    """One unit of work: its key (the item's group name in the shard) and a picklable payload."""
+    """One unit of work: its key (the item's group name in the shard) and a picklable payload.
+
+    `sources`: (path, sha256) of the files the item is built from; with the payload they are
+    what the item is a function of, so the runner notices an edited, added or removed file.
+    """
 
     key: str
     payload: Any = None
+    sources: tuple[tuple[str, str], ...] = ()
 
 
 @dataclass
@@ -31,7 +37,8 @@ class Inputs:
     """Read access, from a worker, to the items that earlier stages wrote.
 
     `locations[stage][key]` is the path of the shard holding that item; keys absent there failed
-    upstream, and asking for them raises ItemError so the item is recorded as failed too.
+    or were skipped upstream, and asking for them raises InputFailed: the item is listed as
+    skipped ("input failed"), so one failure is counted once.
     """
 
     directory: Path
@@ -42,7 +49,7 @@ class Inputs:
     def get(self, stage: str, key: str) -> Item:
         path = self.locations.get(stage, {}).get(key)
         if path is None:
-            raise ItemError(f"input {stage} item {key!r} is missing (it failed or was not produced)")
+            raise InputFailed(f"input failed: {stage} item {key!r} was not produced")
         if path not in self._open:
             schema, version = self.schemas[stage]
             self._open[path] = ShardReader(self.directory / path, schema, version)
@@ -56,12 +63,17 @@ class Inputs:
 
 @dataclass(frozen=True)
 class ItemContext:
-    """What `Stage.process` gets besides the item: parameters, its generator, its inputs."""
+    """What `Stage.process` gets besides the item: parameters, its generator, its inputs.
+
+    `reads[stage]`: the input keys the item reads (`Stage.reads`), e.g. a scene's drawn objects in
+    draw order.
+    """
 
     params: dict[str, Any]
     manifest: dict[str, Any]
     rng: np.random.Generator
     inputs: Inputs
+    reads: dict[str, list[str]] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -71,9 +83,14 @@ class Stage:
     name: manifest section and stage name; directory: sub-folder of the dataset for its shards;
     schema/schema_version/group: the shard layout it writes (`schemas/<kind>.v<N>.json`);
     inputs: stages whose items it reads; keyed_inputs: its items read the input items of the same
-    key (else an item may read any input item, e.g. a scene draws from all objects);
+    key (else an item may read any input item);
     plan(manifest, upstream) -> work items, where `upstream[stage]` is the planned key list of each
     input stage; process(item, ctx) -> Item;
+    reads(item, available, manifest) -> {input stage: keys} the item reads, where
+    `available[stage]` lists the input items that were produced (sorted); None: the same key
+    (keyed_inputs) or every available item. An item is a function of the content of what it
+    reads: the runner redoes it when that changes, and only then;
+    check(manifest) -> problems ("key: what is wrong") found before anything runs;
     shard_attrs(manifest) -> extra root attributes (thresholds, gripper name, ...);
     record_extra(manifest, items) -> entries the record keeps for the stage (e.g. the splits);
     compression: of its big arrays, 'gzip' (small files), 'lzf' or 'none' (fast reads, for
@@ -92,9 +109,21 @@ class Stage:
     keyed_inputs: bool = True
     compression: str | Callable[[dict[str, Any]], str] = "gzip"
     record_extra: Callable[[dict[str, Any], list[WorkItem]], dict[str, Any]] | None = None
+    reads: Callable[[WorkItem, dict[str, list[str]], dict[str, Any]], dict[str, list[str]]] | None = None
+    check: Callable[[dict[str, Any]], list[str]] | None = None
 
     def params(self, manifest: dict[str, Any]) -> dict[str, Any]:
         return manifest[self.name]
 
     def shard_compression(self, manifest: dict[str, Any]) -> str:
         return self.compression(manifest) if callable(self.compression) else self.compression
+
+    def item_reads(
+        self, work: WorkItem, available: dict[str, list[str]], manifest: dict[str, Any]
+    ) -> dict[str, list[str]]:
+        """The input keys `work` reads per input stage (see `reads`)."""
+        if self.reads is not None:
+            return self.reads(work, available, manifest)
+        if self.keyed_inputs:
+            return {dep: [work.key] for dep in self.inputs}
+        return {dep: available[dep] for dep in self.inputs}

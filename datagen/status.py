@@ -1,28 +1,49 @@
-"""`datagen status`: per stage, shards finished and missing, items done and failed."""
+"""`datagen status`: per stage, shards finished and missing, items done and failed (cheap: no hashing).
+
+A stage is complete when every shard of its plan is on disk with the size the record gives it;
+`datagen verify` checks their content.
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+from datagen.plan import assign
 from datagen.record import Record
-from datagen.runner import plan_stages, shard_groups
+from datagen.runner import plan_stages
 from datagen.stages import get_stage
+from datagen.verify import check_shard, repair_command
 
 
 def dataset_status(directory: Path) -> str:
     record = Record.load(directory)
     stages = [get_stage(s) for s in record.manifest["dataset"]["stages"]]
-    planned = plan_stages(record.manifest, stages)
     lines = [f"dataset {record.manifest['dataset']['name']} at {record.directory}"]
+    problems = []
+    fresh = None
     for stage in stages:
-        n_shards = len(shard_groups(planned[stage.name], stage.params(record.manifest)["shard_size"]))
-        done = [s for s in record.stage_shards(stage.name) if (record.directory / s["path"]).exists()]
+        groups = record.plan.get(stage.name, {}).get("shards")
+        if groups is None:  # a stage not started yet (or a format-1 record): its plan as it would be now
+            fresh = fresh or plan_stages(record.manifest, stages)
+            keys = [w.key for w in fresh[stage.name]]
+            groups = assign(keys, None, stage.params(record.manifest)["shard_size"])
+        indices = [i for i, g in enumerate(groups) if g]
+        done = []
+        for index in indices:
+            entry = record.shard_entry(stage.name, index)
+            found = check_shard(record.directory, entry, deep=False) if entry else []
+            problems += found
+            if entry is not None and not found:
+                done.append(entry)
         n_items = sum(len(s["items"]) for s in done)
         n_failed = len(record.stage_failed(stage.name))
         n_skipped = sum(len(s.get("skipped", {})) for s in done)
-        state = "complete" if len(done) == n_shards else "incomplete"
+        state = "complete" if len(done) == len(indices) else "incomplete"
         lines.append(
-            f"  {stage.name:10s} {state:10s} shards {len(done)}/{n_shards}  items ok {n_items}, "
-            f"failed {n_failed}, skipped {n_skipped}, planned {len(planned[stage.name])}"
+            f"  {stage.name:10s} {state:10s} shards {len(done)}/{len(indices)}  items ok {n_items}, "
+            f"failed {n_failed}, skipped {n_skipped}, planned {sum(len(g) for g in groups)}"
         )
+    lines += [f"  {p}" for p in problems]
+    if problems:
+        lines.append(f"  to redo them: {repair_command(record.directory)}")
     return "\n".join(lines)

@@ -6,7 +6,7 @@ import json
 from typing import Any
 
 from datagen.antipodal import analyze_mesh
-from datagen.gripper import load_gripper
+from datagen.gripper import builtin_grippers, gripper_path, load_gripper
 from datagen.shards import Item
 from datagen.stage import ItemContext, Stage, WorkItem
 
@@ -47,6 +47,18 @@ def shard_attrs(manifest: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def check(manifest: dict[str, Any]) -> list[str]:
+    """The gripper file exists (every later stage uses it), before any stage runs."""
+    name = manifest["analyze"]["gripper"]
+    path = gripper_path(name)
+    if path.is_file():
+        return []
+    return [
+        f"analyze.gripper = {name!r}: no gripper definition at {path}; give a built-in gripper "
+        f"({', '.join(builtin_grippers())}) or the path of a gripper JSON file"
+    ]
+
+
 STAGE = Stage(
     name="analyze",
     directory="grasps",
@@ -57,4 +69,5 @@ STAGE = Stage(
     plan=plan,
     process=process,
     shard_attrs=shard_attrs,
+    check=check,
 )

@@ -33,6 +33,11 @@ def plan(manifest: dict[str, Any], upstream: dict[str, list[str]]) -> list[WorkI
     ]
 
 
+def reads(work: WorkItem, available: dict[str, list[str]], manifest: dict[str, Any]) -> dict[str, list[str]]:
+    """A sample reads its scene alone."""
+    return {"scenes": [work.payload["scene"]]}
+
+
 def splits(manifest: dict[str, Any], items: list[WorkItem]) -> dict[str, Any]:
     """The record's `splits`: scene ids per split."""
     p = manifest["mine"]
@@ -162,5 +167,6 @@ STAGE = Stage(
     compression=lambda manifest: manifest["mine"]["compression"],
     plan=plan,
     process=process,
+    reads=reads,
     record_extra=splits,
 )

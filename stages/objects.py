@@ -6,20 +6,31 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from datagen.errors import ManifestError
-from datagen.objectsets import build_object, enumerate_set
-from datagen.shards import Item
+from datagen.errors import ItemError, ManifestError
+from datagen.objectsets import ObjectSource, build_object, enumerate_set
+from datagen.shards import Item, file_sha256
 from datagen.stage import ItemContext, Stage, WorkItem
 
 
+def _sources(source: ObjectSource) -> tuple[tuple[str, str], ...]:
+    """The mesh file of a source with its sha256 (none for generated primitives)."""
+    if source.primitive is not None:
+        return ()
+    return ((source.source, file_sha256(Path(source.source))),)
+
+
 def plan(manifest: dict[str, Any], upstream: dict[str, list[str]]) -> list[WorkItem]:
-    """One item per object, keyed '<set name>.<object id>', sets in manifest order."""
+    """One item per object, keyed '<set name>.<object id>', sets in manifest order.
+
+    Each item lists its mesh file with the file's sha256, so an edited, added or removed file is
+    a changed input of the dataset.
+    """
     names = [spec["name"] for spec in manifest["objects"]["sets"]]
     repeated = sorted({n for n in names if names.count(n) > 1})
     if repeated:
         raise ManifestError(f"objects.sets: set name(s) {repeated} used more than once")
     return [
-        WorkItem(key=f"{spec['name']}.{source.object_id}", payload=source)
+        WorkItem(key=f"{spec['name']}.{source.object_id}", payload=source, sources=_sources(source))
         for spec in manifest["objects"]["sets"]
         for source in enumerate_set(spec, Path.cwd())
     ]
@@ -28,17 +39,25 @@ def plan(manifest: dict[str, Any], upstream: dict[str, list[str]]) -> list[WorkI
 def process(work: WorkItem, ctx: ItemContext) -> Item:
     p = ctx.params
     with tempfile.TemporaryDirectory(prefix="datagen-objects-") as tmp:
-        return build_object(
+        item = build_object(
             work.payload,
             max_edge=p["max_edge"],
             max_faces=p["max_faces"],
             max_input_faces=p["max_input_faces"],
+            max_remeshed_faces=p["max_remeshed_faces"],
             density=p["density"],
             friction=p["friction"],
             vhacd_resolution=p["vhacd_resolution"],
             vhacd_max_hulls=p["vhacd_max_hulls"],
             work_dir=Path(tmp),
         )
+    for path, sha in work.sources:
+        if item["attrs"]["source_sha256"] != sha:
+            raise ItemError(
+                f"{path}: changed while the dataset was being built (sha256 {sha[:12]} when planned, "
+                f"{item['attrs']['source_sha256'][:12]} when read); rerun with --update"
+            )
+    return item
 
 
 STAGE = Stage(

@@ -38,6 +38,7 @@ from datagen.scene_labels import (
     to_world,
 )
 from datagen.scene_sim import drop_objects
+from datagen.seeding import draw_subset
 from datagen.shards import Item
 from datagen.stage import ItemContext, Stage, WorkItem
 from datagen.tray import tray_mesh
@@ -45,13 +46,25 @@ from datagen.tsdf import fuse_snapshots, observed_surface
 
 
 def plan(manifest: dict[str, Any], upstream: dict[str, list[str]]) -> list[WorkItem]:
-    """Scene i has clutter level objects_per_scene[i % len]; its objects are drawn in `process`."""
+    """Scene i has clutter level objects_per_scene[i % len]; its objects are drawn by `reads`."""
     p = manifest["scenes"]
     levels = p["objects_per_scene"]
     return [
         WorkItem(key=f"scene_{i:06d}", payload={"num_objects": levels[i % len(levels)]})
         for i in range(p["num_scenes"])
     ]
+
+
+def reads(work: WorkItem, available: dict[str, list[str]], manifest: dict[str, Any]) -> dict[str, list[str]]:
+    """The scene's objects, drawn from those whose every stage succeeded, in drop order.
+
+    A stable draw (`draw_subset`): when an object joins the pool, only the scenes that draw it
+    change; when one leaves, only those that had drawn it. The scene reads these objects' items
+    of the objects, analyze and validate stages, and nothing else.
+    """
+    seed = manifest["dataset"]["seed"]
+    drawn = draw_subset(seed, "scenes", work.key, available["validate"], work.payload["num_objects"])
+    return {stage: drawn for stage in ("objects", "analyze", "validate")}
 
 
 def _object(ctx: ItemContext, key: str) -> dict[str, Any]:
@@ -130,12 +143,11 @@ def build_scene(work: WorkItem, ctx: ItemContext, timings: dict[str, float]) -> 
     """One scene; `timings` receives the seconds spent per phase (settle, render, noise, fuse, labels)."""
     p = ctx.params
     rng = ctx.rng
-    pool = sorted(ctx.inputs.locations["validate"])  # objects whose every stage succeeded
-    drawn = rng.choice(len(pool), min(work.payload["num_objects"], len(pool)), replace=False)
-    objects = {pool[i]: _object(ctx, pool[i]) for i in sorted(drawn)}
+    drawn = ctx.reads["validate"]  # see `reads`
+    objects = {key: _object(ctx, key) for key in sorted(drawn)}
     settle = {**p["settle"], "drop_z": tuple(p["settle"]["drop_z"])}
     with _timed(timings, "settle"):
-        settled = drop_objects([objects[pool[i]] for i in drawn], rng, settle=settle)
+        settled = drop_objects([objects[key] for key in drawn], rng, settle=settle)
     keys, poses = settled["keys"], settled["poses"]
 
     fov = jittered_fov(rng, p["fov_deg"], p["fov_jitter_deg"])
@@ -215,4 +227,5 @@ STAGE = Stage(
     keyed_inputs=False,
     plan=plan,
     process=process,
+    reads=reads,
 )

@@ -120,9 +120,11 @@ def test_bad_meshes_are_recorded_and_good_ones_processed(tmp_path):
     done = {k for s in record.shards for k in s["items"]}
     assert {"mine.good_box", "mine.good_ball"} <= done and len(done) == 4
 
-    # Mend one file; --retry-failed redoes only the shards holding failures.
+    # Mend one file: an input changed, so a rerun refuses; --update redoes only the shard holding it.
     trimesh.creation.box((0.02, 0.02, 0.02)).export(tmp_path / "meshes" / "empty.obj")
-    second = subprocess.run([*cmd, "--retry-failed"], capture_output=True, text=True, timeout=300)
+    refused = subprocess.run([*cmd, "--retry-failed"], capture_output=True, text=True, timeout=300)
+    assert refused.returncode == 2 and "edited mine.empty" in refused.stderr
+    second = subprocess.run([*cmd, "--update"], capture_output=True, text=True, timeout=300)
     assert second.returncode == 1
     assert [f["key"] for f in Record.load(out).failed] == ["mine.notes"]
     assert "mine.empty" in {k for s in Record.load(out).shards for k in s["items"]}

@@ -17,7 +17,10 @@ ATTRS = {
     "datagen_version": "test",
     "manifest_hash": "0" * 64,
     "seed": 3,
-    "input_content_hashes": "[]",
+    "input_content_hashes": "{}",
+    "item_inputs": "{}",
+    "failed_items": "[]",
+    "skipped_items": "{}",
     "params": "{}",
 }
 
