@@ -60,7 +60,7 @@ def export_glb(directory: Path, scene_id: str, path: Path) -> Path:
         raise DatagenError(
             f"{record.directory}: no scene {scene_id!r} in this dataset ({len(have)} scenes: {listed}); "
             f"`datagen status {record.directory}` counts them, and {record.path} lists every id "
-            "(\"splits\", and each scenes shard's \"items\")"
+            '("splits", and each scenes shard\'s "items")'
         )
     stage = get_stage("scenes")
     with ShardReader(record.directory / where[scene_id]["path"], stage.schema, stage.schema_version) as shard:
