@@ -149,8 +149,9 @@ class Record:
     def stage_failed(self, stage: str) -> list[dict[str, Any]]:
         return [f for f in self.failed if f["stage"] == stage]
 
-    def shard_entry(self, stage: str, index: int) -> dict[str, Any] | None:
-        return next((s for s in self.shards if s["stage"] == stage and s["index"] == index), None)
+    def stage_entries(self, stage: str) -> dict[int, dict[str, Any]]:
+        """Shard index → entry, over the finished shards of `stage`."""
+        return {s["index"]: s for s in self.shards if s["stage"] == stage}
 
     def drop_shard(self, stage: str, index: int) -> None:
         """Forget shard `index` of `stage` and its failed items (the caller deletes the file)."""

@@ -349,7 +349,7 @@ def _survey(
         record=record, on_disk=on_disk, planned=planned, groups={}, plan={}, delete=delete, wanted=wanted
     )
     for stage in relevant:
-        _survey_stage(survey, stage, manifest, update=update, repair=repair, wanted=stage.name in wanted)
+        _survey_stage(survey, stage, manifest, repair=repair, wanted=stage.name in wanted)
         if retry_failed and stage.name in wanted:
             survey.pending[stage.name] |= {f["shard"] for f in record.stage_failed(stage.name)}
         if stage.record_extra is not None and stage.name in wanted:
@@ -402,17 +402,16 @@ def _open_record(
     return record, False, delete
 
 
-def _finished(record: Record, stage: str, index: int) -> bool:
-    """Shard `index` of `stage` is in the record and on disk with its recorded size (cheap)."""
-    entry = record.shard_entry(stage, index)
+def _on_disk(directory: Path, entry: dict[str, Any] | None) -> bool:
+    """The shard of a record entry is on disk with its recorded size (cheap: no reading)."""
     if entry is None:
         return False
-    path = record.directory / entry["path"]
+    path = directory / entry["path"]
     return path.is_file() and path.stat().st_size == entry.get("size")
 
 
 def _survey_stage(
-    survey: _Survey, stage: Stage, manifest: dict[str, Any], *, update: bool, repair: bool, wanted: bool
+    survey: _Survey, stage: Stage, manifest: dict[str, Any], *, repair: bool, wanted: bool
 ) -> None:
     """Fill the survey for one stage: its new plan, what changed since the record, shards to (re)do."""
     record = survey.record
@@ -442,9 +441,10 @@ def _survey_stage(
             reported = {k for k, w in items.items() if before.get(k, []) != [list(s) for s in w.sources]}
 
     _, digests, _ = _item_inputs(stage, items, record, manifest)
+    entries = record.stage_entries(name)
     stale, pending = [], set()
     for index, group in enumerate(groups):
-        entry = record.shard_entry(name, index)
+        entry = entries.get(index)
         if not group:
             if entry is not None and wanted:
                 survey.dropped.append((name, index))
@@ -595,7 +595,7 @@ def _apply(survey: _Survey, out: Path) -> Record:
         print(f"removing {path}: {reason}", flush=True)
         path.unlink(missing_ok=True)
     for stage_name, index in survey.dropped:
-        entry = record.shard_entry(stage_name, index)
+        entry = record.stage_entries(stage_name)[index]
         (out / entry["path"]).unlink(missing_ok=True)
         record.drop_shard(stage_name, index)
     record.plan.update(survey.plan)
@@ -611,7 +611,10 @@ def _run_stage(
     items = {w.key: w for w in survey.planned[stage.name]}
     groups = survey.groups[stage.name]
     for dep in stage.inputs:
-        missing = [i for i, g in enumerate(survey.groups[dep]) if g and not _finished(record, dep, i)]
+        done = record.stage_entries(dep)
+        missing = [
+            i for i, g in enumerate(survey.groups[dep]) if g and not _on_disk(record.directory, done.get(i))
+        ]
         if missing:
             raise ManifestError(
                 f"stage {stage.name!r} reads {dep!r}, which has {len(missing)} unfinished shard(s); "
@@ -619,12 +622,13 @@ def _run_stage(
             )
     reads_of, digests, hashes = _item_inputs(stage, items, record, manifest)
     locations = {dep: {k: s["path"] for k, s in record.item_locations(dep).items()} for dep in stage.inputs}
+    entries = record.stage_entries(stage.name)
     pending, changed = set(), 0
     for index, group in enumerate(groups):
         if not group:
             continue
-        entry = record.shard_entry(stage.name, index)
-        if not _finished(record, stage.name, index):
+        entry = entries.get(index)
+        if not _on_disk(record.directory, entry):
             pending.add(index)
         elif set(entry["inputs"]) != set(group) or any(entry["inputs"][k] != digests[k] for k in group):
             pending.add(index)  # its inputs changed: by --update, or by shards redone in this run

@@ -28,9 +28,10 @@ def dataset_status(directory: Path) -> str:
             keys = [w.key for w in fresh[stage.name]]
             groups = assign(keys, None, stage.params(record.manifest)["shard_size"])
         indices = [i for i, g in enumerate(groups) if g]
+        entries = record.stage_entries(stage.name)
         done = []
         for index in indices:
-            entry = record.shard_entry(stage.name, index)
+            entry = entries.get(index)
             found = check_shard(record.directory, entry, deep=False) if entry else []
             problems += found
             if entry is not None and not found:
