@@ -25,7 +25,7 @@ import trimesh
 from conftest import DATAGEN, contents, write_manifest
 from datagen.cli.main import main
 
-from datagen.errors import DatasetLocked, ManifestError
+from datagen.errors import DatasetLocked, InputsChanged, ManifestError
 from datagen.manifest import load_manifest
 from datagen.plan import assign
 from datagen.record import Record
@@ -179,7 +179,7 @@ def test_added_mesh_with_shard_size_1_never_moves_an_object(tmp_path):
 
 
 def test_edited_mesh_is_refused_and_regenerate_names_the_file(tmp_path):
-    path = _folder_manifest(tmp_path)
+    path = _folder_manifest(tmp_path, stages='["objects", "analyze"]')
     out = tmp_path / "d"
     run(load_manifest(path), out, progress=False)
     before = _entries(out)
@@ -196,10 +196,21 @@ def test_edited_mesh_is_refused_and_regenerate_names_the_file(tmp_path):
     assert regenerated.returncode == 2 and "cannot be reproduced" in message and str(edited) in message
     assert not (tmp_path / "r").exists()
 
-    run(load_manifest(path), out, update=True, progress=False)
+    manifest = load_manifest(path)
+    run(manifest, out, stages=["objects"], update=True, progress=False)
     assert _redone(before, _entries(out)) == {"objects": {"m.a_box", "m.b_can"}}  # b_can's shard
     with ShardReader(out / "objects" / "objects-00000.h5", "datagen.objects", 1) as shard:
         assert shard["m.b_can"]["attrs"]["source_sha256"] == file_sha256(edited)
+    # The objects shard was redone: the analysis made from the old b_can is now refused in turn.
+    with pytest.raises(
+        InputsChanged, match=r"analyze: 1 item\(s\) made from input items that changed since \(m.b_can\)"
+    ):
+        run(manifest, out, progress=False)
+    run(manifest, out, update=True, progress=False)
+    assert _redone(before, _entries(out)) == {
+        "objects": {"m.a_box", "m.b_can"},
+        "analyze": {"m.a_box", "m.b_can"},
+    }
 
 
 def _lock_holder(out: Path, timeout: float = 60.0) -> dict:
@@ -302,6 +313,18 @@ def test_flipped_truncated_and_deleted_shards_are_found_and_one_repair_restores_
     assert {e["path"]: e["sha256"] for e in Record.load(out).shards} == sha
     assert all(file_sha256(out / p) == s for p, s in sha.items())  # byte-identical to the untouched files
     assert verify_dataset(out)[1] == []
+
+
+def test_plain_rerun_redoes_a_truncated_shard_found_by_its_size(tmp_path, small_manifest):
+    _, manifest = small_manifest
+    out = tmp_path / "d"
+    run(manifest, out, progress=False)
+    reference = contents(out)
+    shard = out / "objects" / "objects-00001.h5"
+    shard.write_bytes(shard.read_bytes()[:-10])
+    assert "objects    incomplete shards 2/3" in dataset_status(out)
+    run(manifest, out, progress=False)
+    assert contents(out) == reference and verify_dataset(out)[1] == []
 
 
 @contextlib.contextmanager

@@ -8,7 +8,7 @@ import pytest
 from datagen.schemas import validate_shard
 
 from datagen.errors import ShardError
-from datagen.shards import ShardReader, content_hash, file_sha256, write_shard
+from datagen.shards import ShardReader, content_hash, content_hashes, file_sha256, write_shard
 
 ATTRS = {
     "schema": "datagen.objects",
@@ -99,6 +99,19 @@ def test_same_content_gives_same_hashes_and_bytes(tmp_path, items):
     b = write_shard(tmp_path / "b.h5", group="objects", items=reordered, attrs=ATTRS)
     assert content_hash(a) == content_hash(b)
     assert file_sha256(a) == file_sha256(b)
+
+
+def test_item_hash_is_the_same_in_any_shard_and_sees_its_own_changes_only(tmp_path, items):
+    both = write_shard(tmp_path / "a.h5", group="objects", items=items, attrs=ATTRS)
+    alone = write_shard(
+        tmp_path / "b.h5", group="objects", items={"s.b": items["s.b"]}, attrs={**ATTRS, "seed": 9}
+    )
+    shard, per_item = content_hashes(both)
+    assert shard == content_hash(both) and sorted(per_item) == ["s.a", "s.b"]
+    assert content_hashes(alone)[1]["s.b"] == per_item["s.b"]  # other items and root attributes don't count
+    items["s.a"]["attrs"]["mass"] = 0.2
+    changed = content_hashes(write_shard(tmp_path / "c.h5", group="objects", items=items, attrs=ATTRS))[1]
+    assert changed["s.a"] != per_item["s.a"] and changed["s.b"] == per_item["s.b"]
 
 
 def test_content_hash_sees_one_changed_value(tmp_path, items):
