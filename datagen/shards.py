@@ -8,6 +8,7 @@ renamed, so a file under its final name is complete (DESIGN.md §4.2).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -23,6 +24,7 @@ from datagen.errors import ShardError
 
 Item = dict[str, dict[str, Any]]
 
+_LIBVER = ("earliest", "v110")
 # Below this many elements an array is stored contiguous: chunking tiny arrays costs more than it saves.
 _CHUNK_MIN_ELEMENTS = 4096
 
@@ -74,27 +76,36 @@ def write_shard(
     fastest reads, as big as the data).
     """
     path = Path(path)
+    # Built in memory, then written with one plain write: a full or failing disk is then one clean
+    # OSError here, not an HDF5 flush failing half-way (which leaves HDF5 in a state that crashes
+    # the process at exit). The bytes are those HDF5 writes to disk directly. A shard must fit in
+    # memory: with the default shard sizes they are at most about 100 MB.
+    with h5py.File(
+        path.name, "w", driver="core", backing_store=False, track_order=False, libver=_LIBVER
+    ) as f:
+        for key, value in sorted(attrs.items()):
+            f.attrs[key] = _attr_value(value)
+        root = f.create_group(group, track_order=False)
+        for key in sorted(items):
+            item = items[key]
+            g = root.create_group(key, track_order=False)
+            for name, value in sorted(item.get("attrs", {}).items()):
+                g.attrs[name] = _attr_value(value)
+            for name, array in sorted(item.get("datasets", {}).items()):
+                _write_dataset(g, name, array, compression)
+        f.flush()
+        image = f.id.get_file_image()
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = temporary_path(path)
     try:
-        with h5py.File(tmp, "w", track_order=False, libver=("earliest", "v110")) as f:
-            for key, value in sorted(attrs.items()):
-                f.attrs[key] = _attr_value(value)
-            root = f.create_group(group, track_order=False)
-            for key in sorted(items):
-                item = items[key]
-                g = root.create_group(key, track_order=False)
-                for name, value in sorted(item.get("attrs", {}).items()):
-                    g.attrs[name] = _attr_value(value)
-                for name, array in sorted(item.get("datasets", {}).items()):
-                    _write_dataset(g, name, array, compression)
-            f.flush()
-        with open(tmp, "rb+") as fh:
+        with open(tmp, "wb") as fh:
+            fh.write(image)
+            fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
     finally:
-        if tmp.exists():
-            tmp.unlink()
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
     return path
 
 
