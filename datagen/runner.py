@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import copy
 import json
+import os
 import re
 import time
 import traceback
@@ -34,6 +35,7 @@ import joblib
 from tqdm import tqdm
 
 import datagen
+from datagen.atomic import temporary_path
 from datagen.errors import (
     DatagenError,
     InputsChanged,
@@ -134,9 +136,12 @@ def run_shard(task: ShardTask) -> dict[str, Any]:
         "params": canonical_json(params),
         **stage.shard_attrs(manifest),
     }
+    # Under a temporary name: only the coordinator, which holds the dataset's lock, renames it into
+    # the dataset (so a worker that outlives a killed coordinator cannot overwrite a newer shard).
+    path = temporary_path(directory / rel)
     try:
-        path = write_shard(
-            directory / rel,
+        write_shard(
+            path,
             group=stage.group,
             items=items,
             attrs=attrs,
@@ -159,7 +164,7 @@ def run_shard(task: ShardTask) -> dict[str, Any]:
     }
     if skipped:
         entry["skipped"] = skipped
-    return {"entry": entry, "failed": failed}
+    return {"entry": entry, "failed": failed, "written": str(path)}
 
 
 def plan_stages(manifest: dict[str, Any], stages: list[Stage]) -> dict[str, list[WorkItem]]:
@@ -300,9 +305,14 @@ def run(
             # the objects stage checks each file's sha256 against its plan when it reads it).
             survey = _survey(manifest, out, every, ordered, survey.planned, base=base, **options)
             record = _apply(survey, out)
-            with _backend(backend, scheduler):
-                for stage in ordered:
-                    _run_stage(stage, survey, record, n_jobs, retry_failed, progress)
+            try:
+                with _backend(backend, scheduler):
+                    for stage in ordered:
+                        _run_stage(stage, survey, record, n_jobs, retry_failed, progress)
+            except BaseException:
+                with suppress(OSError):  # shards written but never renamed in (not part of the dataset)
+                    remove_temporaries(out)
+                raise
     finally:
         if created:
             with suppress(OSError):
@@ -669,10 +679,15 @@ def _run_stage(
                 joblib.delayed(run_shard)(t) for t in tasks
             )
             for result in results:
+                final = record.directory / result["entry"]["path"]
+                try:
+                    os.replace(result["written"], final)
+                except OSError as exc:
+                    raise storage_error(exc, final) from None
                 try:
                     record.finish_shard(result["entry"], result["failed"])
                 except StorageError:  # the record could not list it: it is not part of the dataset
-                    (record.directory / result["entry"]["path"]).unlink(missing_ok=True)
+                    final.unlink(missing_ok=True)
                     raise
                 n_ok += len(result["entry"]["items"])
                 n_failed += len(result["failed"])
