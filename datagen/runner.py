@@ -3,11 +3,11 @@
 The coordinator (this process) plans every stage and compares the plan with the record before it
 writes anything: what changed in the inputs, which shards are missing or damaged. Then it takes
 the dataset's lock (`datagen.lock`), sends the shards to (re)do to workers (joblib's process
-backend locally, or a Dask cluster), and writes the record after each finished shard. Workers
-write their own shard files (temporary name, then rename); they never touch the record.
-Interrupting at any moment loses at most the shards in flight: the next run deletes their
-temporary files and redoes them, with the same content, because every item draws from its own
-generator.
+backend locally, or a Dask cluster), renames each finished shard into the dataset and writes the
+record after it. Workers write shard files under temporary names only; they never touch the
+record. Interrupting at any moment loses at most the shards in flight: the next run deletes
+their temporary files and redoes them, with the same content, because every item draws from its
+own generator.
 
 Each shard is a function of its inputs' content (`datagen.plan`): the record keeps the shard
 assignment, the source files (with sha256) of each item and, per finished shard, the input
