@@ -478,7 +478,9 @@ def _survey_stage(
     stale = [k for k in stale if k not in reported]
     if stale:
         listed = ", ".join(stale[:4]) + (", ..." if len(stale) > 4 else "")
-        what = "made from input items that changed since" if stage.inputs else "defined differently now"
+        what = (
+            "made from input items that changed since" if stage.inputs else "made from other sources than now"
+        )
         survey.changes.append(f"{name}: {len(stale)} item(s) {what} ({listed})")
     if repair and wanted:
         listed = {(record.directory / e["path"]).resolve() for e in record.stage_shards(name)}
@@ -594,6 +596,9 @@ def _adopt(record: Record, every: list[Stage], planned: dict[str, list[WorkItem]
         fresh += [[]] * (max(adopted) + 1 - len(fresh))
         groups = [adopted.get(i, [k for k in g if k not in claimed]) for i, g in enumerate(fresh)]
         record.plan[stage.name] = {"shards": groups}
+        sources = {w.key: [list(s) for s in w.sources] for w in planned[stage.name] if w.sources}
+        if sources:  # today's files: an item made from other ones shows by its input digest
+            record.plan[stage.name]["sources"] = sources
     return refused
 
 

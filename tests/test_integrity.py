@@ -533,7 +533,7 @@ def test_meshes_in_other_units_fail_naming_scale_and_max_remeshed_faces_is_a_key
 
 
 def test_shards_without_a_record_are_refused_then_rebuild_record_readopts_them(tmp_path):
-    path = write_manifest(tmp_path, stages='["objects", "analyze"]')
+    path = _folder_manifest(tmp_path, stages='["objects", "analyze"]')
     out = tmp_path / "d"
     run(load_manifest(path), out, progress=False)
     reference = contents(out)
