@@ -7,7 +7,9 @@
   record's assignment, so it reproduces the recorded shards exactly.
 - Input digest of an item: sha256 over its stage, key, payload and source files (path, sha256),
   and over the content hash of every input item it reads (`Stage.reads`; "missing" for an input
-  that was not produced). An item is redone when, and only when, its digest changes.
+  that was not produced). A shard's digest covers its keys and their input digests; a shard is
+  redone when, and only when, its digest changes (the record keeps one per shard, the shard
+  itself keeps its items' in `item_inputs`).
 
 Digests and content hashes are hex sha256 strings.
 """
@@ -46,6 +48,11 @@ def read_digest(keys: list[str], hashes: dict[str, str]) -> str:
 def input_digest(own: str, reads: dict[str, str]) -> str:
     """An item's input digest from its own digest and the read digest of each input stage."""
     return digest(own, *(f"{stage}:{reads[stage]}" for stage in sorted(reads)))
+
+
+def shard_digest(keys: list[str], digests: dict[str, str]) -> str:
+    """Digest of what a shard is made of: its keys, in shard order, with their input digests."""
+    return digest(*(f"{key}={digests[key]}" for key in keys))
 
 
 def assign(keys: list[str], recorded: list[list[str]] | None, size: int) -> list[list[str]]:

@@ -6,8 +6,8 @@ Shard paths are relative to DIR.
 
 Format 2 adds `plan` ({stage: {"shards": [[key, ...], ...] by shard index, "sources": {key:
 [[path, sha256], ...]}}}: the shard assignment and the source files of each item) and, per
-shard, `size` (bytes), `inputs` ({key: input digest} of every item assigned to it) and
-`item_hashes` ({key: content hash} of the items it holds); see `datagen.plan`.
+shard, `size` (bytes), `inputs_digest` (of its keys and their input digests) and `item_hashes`
+({key: content hash} of the items it holds); see `datagen.plan`.
 """
 
 from __future__ import annotations

@@ -49,7 +49,7 @@ from datagen.errors import (
 )
 from datagen.lock import check_unlocked, dataset_lock
 from datagen.manifest import canonical_json, manifest_hash
-from datagen.plan import assign, input_digest, own_digest, read_digest, source_changes
+from datagen.plan import assign, input_digest, own_digest, read_digest, shard_digest, source_changes
 from datagen.record import RECORD_NAME, RECORD_VERSION, Record
 from datagen.schemas import validate_shard
 from datagen.seeding import item_rng
@@ -159,7 +159,7 @@ def run_shard(task: ShardTask) -> dict[str, Any]:
         "content_hash": shard_hash,
         "size": path.stat().st_size,
         "seconds": round(time.perf_counter() - started, 3),
-        "inputs": digests,
+        "inputs_digest": shard_digest([w.key for w in task.items], digests),
         "item_hashes": item_hashes,
     }
     if skipped:
@@ -452,6 +452,7 @@ def _survey_stage(
 
     _, digests, _ = _item_inputs(stage, items, record, manifest)
     entries = record.stage_entries(name)
+    old_groups = recorded.get("shards") or []
     stale, pending = [], set()
     for index, group in enumerate(groups):
         entry = entries.get(index)
@@ -469,12 +470,10 @@ def _survey_stage(
             if wanted and path.exists():
                 survey.delete[path] = problems[0].split(": ", 1)[-1]
             continue
-        inputs = entry.get("inputs", {})
-        if set(inputs) != set(group):
-            pending.add(index)  # membership changed: reported as added or removed items
-        elif any(inputs[k] != digests[k] for k in group):
-            stale += [k for k in group if inputs[k] != digests[k]]
+        if entry.get("inputs_digest") != shard_digest(group, digests):
             pending.add(index)
+            if index < len(old_groups) and old_groups[index] == group:  # else reported as added/removed
+                stale += _changed_items(record.directory / entry["path"], group, digests)
     stale = [k for k in stale if k not in reported]
     if stale:
         listed = ", ".join(stale[:4]) + (", ..." if len(stale) > 4 else "")
@@ -489,6 +488,16 @@ def _survey_stage(
             if pattern.fullmatch(path.name) and path.resolve() not in listed:
                 survey.delete[path] = "not listed in the record"
     survey.pending[name] = pending
+
+
+def _changed_items(path: Path, group: list[str], digests: dict[str, str]) -> list[str]:
+    """The items of a shard whose input digest differs from the one it was made with (`item_inputs`)."""
+    try:
+        with h5py.File(path, "r") as f:
+            made = json.loads(f.attrs["item_inputs"])
+    except (OSError, KeyError, ValueError):
+        return list(group)
+    return [k for k in group if made.get(k) != digests[k]]
 
 
 def _item_inputs(
@@ -578,7 +587,7 @@ def _adopt(record: Record, every: list[Stage], planned: dict[str, list[WorkItem]
                 "content_hash": shard_hash,
                 "size": path.stat().st_size,
                 "seconds": 0.0,
-                "inputs": inputs,
+                "inputs_digest": shard_digest([k for k in keys if k in inputs], inputs),
                 "item_hashes": item_hashes,
             }
             if skipped:
@@ -645,7 +654,7 @@ def _run_stage(
         entry = entries.get(index)
         if not _on_disk(record.directory, entry):
             pending.add(index)
-        elif set(entry["inputs"]) != set(group) or any(entry["inputs"][k] != digests[k] for k in group):
+        elif entry.get("inputs_digest") != shard_digest(group, digests):
             pending.add(index)  # its inputs changed: by --update, or by shards redone in this run
             changed += 1
     if retry_failed:

@@ -105,12 +105,13 @@ def _entries(out: Path) -> dict[tuple[str, int], dict]:
     return {(e["stage"], e["index"]): e for e in Record.load(out).shards}
 
 
-def _redone(before: dict, after: dict) -> dict[str, set[str]]:
+def _redone(before: dict, after: dict, after_dir: Path) -> dict[str, set[str]]:
     """Per stage, the keys of the shards written between the two snapshots of the record."""
     redone: dict[str, set[str]] = {}
     for key, entry in after.items():
         if key not in before or before[key]["sha256"] != entry["sha256"]:
-            redone.setdefault(key[0], set()).update(entry["inputs"])
+            with h5py.File(after_dir / entry["path"]) as f:  # every key assigned to the shard
+                redone.setdefault(key[0], set()).update(json.loads(f.attrs["item_inputs"]))
     return redone
 
 
@@ -135,7 +136,7 @@ def test_added_mesh_is_refused_then_update_redoes_only_what_can_depend_on_it(tmp
     assert (out / "dataset.json").read_bytes() == record_bytes  # refused before writing anything
 
     run(load_manifest(path), out, update=True, progress=False)
-    redone = _redone(before, _entries(out))
+    redone = _redone(before, _entries(out), out)
     assert redone["objects"] == redone["analyze"] == redone["validate"] == {"m.e_block"}
     scenes = {}
     for entry in Record.load(out).stage_shards("scenes"):
@@ -167,7 +168,7 @@ def test_added_mesh_with_shard_size_1_never_moves_an_object(tmp_path):
 
     run(load_manifest(path), out, update=True, progress=False)
     after = _entries(out)
-    assert _redone(before, after) == {"objects": {"m.bb_bar"}}
+    assert _redone(before, after, out) == {"objects": {"m.bb_bar"}}
     assert after[("objects", 4)]["items"] == ["m.bb_bar"]
     keys = [k for e in after.values() for k in e["items"]]
     assert sorted(keys) == sorted(set(keys)) and len(keys) == 5  # each object in exactly one shard
@@ -198,7 +199,7 @@ def test_edited_mesh_is_refused_and_regenerate_names_the_file(tmp_path):
 
     manifest = load_manifest(path)
     run(manifest, out, stages=["objects"], update=True, progress=False)
-    assert _redone(before, _entries(out)) == {"objects": {"m.a_box", "m.b_can"}}  # b_can's shard
+    assert _redone(before, _entries(out), out) == {"objects": {"m.a_box", "m.b_can"}}  # b_can's shard
     with ShardReader(out / "objects" / "objects-00000.h5", "datagen.objects", 1) as shard:
         assert shard["m.b_can"]["attrs"]["source_sha256"] == file_sha256(edited)
     # The objects shard was redone: the analysis made from the old b_can is now refused in turn.
@@ -207,7 +208,7 @@ def test_edited_mesh_is_refused_and_regenerate_names_the_file(tmp_path):
     ):
         run(manifest, out, progress=False)
     run(manifest, out, update=True, progress=False)
-    assert _redone(before, _entries(out)) == {
+    assert _redone(before, _entries(out), out) == {
         "objects": {"m.a_box", "m.b_can"},
         "analyze": {"m.a_box", "m.b_can"},
     }
