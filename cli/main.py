@@ -5,8 +5,12 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from datagen.errors import DatagenError, storage_error
+
+if TYPE_CHECKING:
+    from datagen.record import Record
 
 
 def _add_run_options(p: argparse.ArgumentParser) -> None:
@@ -35,7 +39,7 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
 
 
-def _run(manifest: dict, args: argparse.Namespace, base=None) -> int:
+def _run(manifest: dict, args: argparse.Namespace, base: Record | None = None) -> int:
     from datagen.runner import run
 
     record = run(
