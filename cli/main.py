@@ -8,12 +8,38 @@ from pathlib import Path
 
 from datagen.errors import DatagenError
 
+DESCRIPTION = """\
+datagen builds grasp-learning datasets: antipodal contact pairs on object meshes, MuJoCo-validated
+labels, cluttered tray scenes with multi-view depth and TSDF snapshots, and mined training samples,
+all as versioned, checksummed HDF5 shards described by a TOML manifest. Runs are resumable and a
+dataset can be regenerated from its record (DIR/dataset.json).
+
+Start with:  datagen run manifests/quickstart.toml --out data/quickstart
+"""
+
+
+class _DefaultsFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Help that shows an option's default where there is one (not None, "" or an unset flag)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        if action.default is None or action.default is False or action.default == "":
+            return action.help
+        return super()._get_help_string(action)
+
+
+class _CommandParser(argparse.ArgumentParser):
+    """A subcommand's parser: its --help shows the options' defaults."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("formatter_class", _DefaultsFormatter)
+        super().__init__(*args, **kwargs)
+
 
 def _add_run_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", required=True, type=Path, help="dataset directory")
+    p.add_argument("--out", required=True, type=Path, help="dataset directory (created if absent)")
     p.add_argument("--stages", default="", help="comma-separated subset of stages to run (default: all)")
     p.add_argument("--jobs", type=int, default=1, help="worker processes (joblib loky); -1 = all cores")
-    p.add_argument("--backend", choices=["local", "dask"], default="local")
+    p.add_argument("--backend", choices=["local", "dask"], default="local", help="where workers run")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address for --backend dask")
     p.add_argument("--retry-failed", action="store_true", help="redo the shards that hold failed items")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
@@ -92,29 +118,49 @@ def cmd_bench(args: argparse.Namespace) -> int:
 def cmd_show(args: argparse.Namespace) -> int:
     from datagen.show import show
 
-    for path in show(args.dir, args.out, objects=args.objects, scenes=args.scenes):
+    for path in show(
+        args.dir, args.out, keys=args.key, objects=args.objects, scenes=args.scenes, max_pairs=args.pairs
+    ):
         print(path)
     return 0
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from datagen.show import export_glb
+    from datagen.show import export_scene
 
-    print(export_glb(args.dir, args.scene, args.glb))
+    if args.glb is None and args.ply is None:
+        raise DatagenError("export: give --glb FILE, --ply FILE or both")
+    for path in export_scene(args.dir, args.scene, glb=args.glb, ply=args.ply, snapshot=args.snapshot):
+        print(path)
+    return 0
+
+
+def cmd_ls(args: argparse.Namespace) -> int:
+    import json
+
+    from datagen.listing import format_rows, list_items
+
+    rows = list(list_items(args.dir, [args.stage] if args.stage else None))
+    print(json.dumps(rows, indent=1) if args.json else format_rows(rows))
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="datagen", description=__doc__)
-    sub = parser.add_subparsers(dest="command", required=True)
+    from datagen import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="datagen", description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--version", action="version", version=f"datagen {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_CommandParser)
 
     p = sub.add_parser("run", help="run a manifest's stages whose outputs are missing (resumable)")
-    p.add_argument("manifest", type=Path)
+    p.add_argument("manifest", type=Path, help="TOML manifest (see manifests/ and schemas/manifest.v1.json)")
     _add_run_options(p)
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("regenerate", help="rebuild a dataset from its record (DIR/dataset.json)")
-    p.add_argument("record", type=Path)
+    p.add_argument("record", type=Path, help="a dataset's record, DIR/dataset.json (or DIR)")
     _add_run_options(p)
     p.set_defaults(func=cmd_regenerate)
 
@@ -124,26 +170,62 @@ def build_parser() -> argparse.ArgumentParser:
         ("stats", cmd_stats, "counts and distributions of a dataset"),
     ]:
         p = sub.add_parser(name, help=text)
-        p.add_argument("dir", type=Path)
+        p.add_argument("dir", type=Path, help="dataset directory (holding dataset.json)")
         p.set_defaults(func=func)
+
+    p = sub.add_parser("ls", help="every item key of a dataset with one line of its main attributes")
+    p.add_argument("dir", type=Path, help="dataset directory (holding dataset.json)")
+    p.add_argument(
+        "stage",
+        nargs="?",
+        help="one stage, by name or folder: objects, analyze|grasps, validate|validated, scenes, "
+        "mine|samples (default: every stage)",
+    )
+    p.add_argument("--json", action="store_true", help="one JSON list of rows instead of text")
+    p.set_defaults(func=cmd_ls)
 
     p = sub.add_parser(
         "show", help="PNG previews: objects with their pairs, scenes with depth, TSDF and pairs"
     )
-    p.add_argument("dir", type=Path)
+    p.add_argument("dir", type=Path, help="dataset directory (holding dataset.json)")
     p.add_argument("--out", type=Path, required=True, help="folder for the PNGs")
-    p.add_argument("--objects", type=int, default=4)
-    p.add_argument("--scenes", type=int, default=2)
+    p.add_argument(
+        "--key",
+        action="append",
+        help="an object key (e.g. household.duck) or scene id to preview; repeatable (see `datagen ls`)",
+    )
+    p.add_argument(
+        "--objects", type=int, default=4, help="objects to preview without --key, spread over the sets"
+    )
+    p.add_argument("--scenes", type=int, default=2, help="scenes to preview without --key")
+    p.add_argument(
+        "--pairs",
+        type=int,
+        default=60,
+        help="pairs drawn per object: the top third by score, the rest at random",
+    )
     p.set_defaults(func=cmd_show)
 
-    p = sub.add_parser("export", help="write a scene with its pairs as .glb for any 3D viewer")
-    p.add_argument("dir", type=Path)
-    p.add_argument("scene", help="scene id, e.g. scene_000000")
-    p.add_argument("--glb", type=Path, required=True)
+    p = sub.add_parser(
+        "export", help="write a scene with its pairs as .glb (and/or .ply contacts) for 3D viewers"
+    )
+    p.add_argument("dir", type=Path, help="dataset directory (holding dataset.json)")
+    p.add_argument("scene", help="scene id, e.g. scene_000000 (see `datagen ls DIR scenes`)")
+    p.add_argument(
+        "--glb", type=Path, help="binary glTF: objects named by key, pair attributes in the extras"
+    )
+    p.add_argument("--ply", type=Path, help="PLY point set of the contacts with the pairs' attributes")
+    p.add_argument(
+        "--snapshot",
+        type=int,
+        help="export the pairs mined for this snapshot (with pattern 3) instead of the scene's",
+    )
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser("bench", help="per-stage throughput on this machine")
-    p.add_argument("stage", choices=["objects", "analyze", "validate", "scenes", "loader"])
+    p.add_argument(
+        "stage", choices=["objects", "analyze", "validate", "scenes", "loader"], help="what to measure"
+    )
     p.add_argument("--dir", default="data/quickstart", help="dataset for `bench loader`")
     p.set_defaults(func=cmd_bench)
     return parser

@@ -220,8 +220,9 @@ def render_depth_pybullet(
     is rendered with `tiny_renderer_projection` and the OpenCV → OpenGL view matrix. Depth beyond
     ``far`` or nearer than ``near`` is no return.
     """
-    import pybullet as pb
+    from datagen.quiet import import_pybullet
 
+    pb = import_pybullet()
     mesh = _as_mesh(meshes_world)
     verts = np.asarray(mesh.vertices, np.float64)
     faces = np.asarray(mesh.faces, np.int64)

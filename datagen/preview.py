@@ -7,7 +7,9 @@ anything shaped like them:
   green positive, red negative, two views side by side.
 * `scene_png` — a scene item (scenes shard): the first depth images, TSDF slices of the last
   snapshot and its zero-level surface with the pairs visible in that snapshot.
-* `scene_glb` — the posed object meshes, the tray and the pairs as thin cylinders, one binary glTF.
+* `scene_glb` — the posed object meshes, the tray and the pairs as thin cylinders, one binary glTF,
+  objects named by key and each pair's attributes in its glTF extras.
+* `contacts_ply` — the contacts as a PLY point set with the pairs' attributes as properties.
 
 Surface extraction uses `skimage.measure.marching_cubes` (scikit-image) when installed; without it
 the surface panel falls back to a point plot of the voxels near the zero level.
@@ -18,8 +20,9 @@ state, no global backend switch, so the functions are safe in workers and headle
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 import numpy as np
@@ -27,16 +30,18 @@ import trimesh
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import to_rgb
 from matplotlib.figure import Figure
+from matplotlib.patches import Patch
 from mpl_toolkits.mplot3d import Axes3D
 from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
 
 from datagen.antipodal import face_normals
 
-__all__ = ["marching_cubes_surface", "object_png", "scene_glb", "scene_png"]
+__all__ = ["contacts_ply", "marching_cubes_surface", "object_png", "readable_pairs", "scene_glb", "scene_png"]
 
 POSITIVE = "#1a9e1a"  # green: label true
 NEGATIVE = "#d62020"  # red: label false
 MESH_GREY = (0.82, 0.82, 0.82)
+UNOBSERVED = "0.6"  # grey of unobserved voxels in TSDF slices
 _LIGHT = np.array([0.35, 0.45, 0.82])  # direction towards the light (world frame, z up)
 _VIEWS = ((30.0, -60.0), (-25.0, 120.0))  # (elevation, azimuth) of the two object views
 
@@ -83,17 +88,33 @@ def _draw_mesh(
     ax.add_collection3d(poly)
 
 
-def _draw_pairs(ax: Axes3D, p1: np.ndarray, p2: np.ndarray, label: np.ndarray, *, linewidth: float) -> None:
-    """Segments p1–p2 on top of the surfaces (the axes must have ``computed_zorder=False``)."""
-    for mask, color in ((~label, NEGATIVE), (label, POSITIVE)):
+def _draw_pairs(
+    ax: Axes3D,
+    p1: np.ndarray,
+    p2: np.ndarray,
+    label: np.ndarray,
+    *,
+    linewidth: float,
+    colors: np.ndarray | None = None,
+) -> None:
+    """Segments p1–p2 on top of the surfaces (the axes must have ``computed_zorder=False``).
+
+    Colours: green positive, red negative; or per pair `colors` [N,4], positives then solid and
+    negatives dashed.
+    """
+    for mask, color, style in ((~label, NEGATIVE, "--"), (label, POSITIVE, "-")):
         if not mask.any():
             continue
         seg = np.stack([p1[mask], p2[mask]], axis=1)
-        lines = Line3DCollection(seg, colors=color, linewidths=linewidth)
+        c = color if colors is None else colors[mask]
+        lines = Line3DCollection(
+            seg, colors=c, linewidths=linewidth, linestyles="-" if colors is None else style
+        )
         lines.set_zorder(5)
         ax.add_collection3d(lines)
         ends = seg.reshape(-1, 3)
-        ax.scatter(ends[:, 0], ends[:, 1], ends[:, 2], s=4, c=color, depthshade=False, zorder=6)
+        dots = c if colors is None else np.repeat(c, 2, axis=0)
+        ax.scatter(ends[:, 0], ends[:, 1], ends[:, 2], s=4, c=dots, depthshade=False, zorder=6)
 
 
 def _style_3d(ax: Axes3D) -> None:
@@ -114,6 +135,25 @@ def _save(fig: Figure, path: str | Path, dpi: int) -> Path:
 # ----------------------------------------------------------------------------------- objects
 
 
+def readable_pairs(
+    n: int, score: np.ndarray | None, max_pairs: int, rng: np.random.Generator
+) -> tuple[np.ndarray, int]:
+    """(sorted indices of at most `max_pairs` of n pairs to draw, how many of them are the top).
+
+    With scores: the top third by score (ties by index), then a uniform draw of the rest; without:
+    a uniform draw. All of them when n ≤ max_pairs.
+    """
+    if n <= max_pairs:
+        return np.arange(n), 0
+    if score is None:
+        return np.sort(rng.choice(n, size=max(max_pairs, 0), replace=False)), 0
+    n_top = max_pairs // 3
+    order = np.lexsort((np.arange(n), -np.asarray(score, np.float64)))
+    top, rest = order[:n_top], order[n_top:]
+    drawn = rng.choice(rest, size=max_pairs - n_top, replace=False)
+    return np.sort(np.concatenate([top, drawn])), n_top
+
+
 def object_png(
     vertices: np.ndarray,
     faces: np.ndarray,
@@ -122,26 +162,34 @@ def object_png(
     label: np.ndarray,
     path: str | Path,
     *,
-    max_pairs: int = 400,
+    score: np.ndarray | None = None,
+    max_pairs: int = 60,
     rng_seed: int = 0,
     title: str | None = None,
     dpi: int = 100,
 ) -> Path:
-    """PNG of an object mesh (light grey) with up to ``max_pairs`` of its contact pairs.
+    """PNG of an object mesh (light grey) with a readable subset of its contact pairs.
 
-    Pairs are drawn as segments p1–p2, green for label true, red for false; the sample is drawn
-    without replacement with ``numpy.random.default_rng(rng_seed)``. Two views side by side; the
-    title gives the pair counts (``title``, e.g. the object key, is prepended). Returns ``path``.
+    At most ``max_pairs`` pairs are drawn (`readable_pairs`: with ``score`` [N], the antipodal
+    score of each pair, the top third by score and a sample of the rest, drawn with
+    ``numpy.random.default_rng(rng_seed)``). Without ``score`` a segment p1–p2 is green for label
+    true and red for false; with it the colour is the score (colour bar) and positives are solid,
+    negatives dashed. Two views side by side; the title gives the counts (``title``, e.g. the
+    object key, is prepended). Returns ``path``.
     """
     vertices = np.asarray(vertices, np.float64).reshape(-1, 3)
     faces = np.asarray(faces, np.int64).reshape(-1, 3)
     p1, p2, label = _as_pairs(p1, p2, label)
     n = len(label)
-    if n > max_pairs:
-        pick = np.sort(np.random.default_rng(rng_seed).choice(n, size=max(max_pairs, 0), replace=False))
-    else:
-        pick = np.arange(n)
+    if score is not None:
+        score = np.asarray(score, np.float64).reshape(-1)
+        if len(score) != n:
+            raise ValueError(f"score has {len(score)} values for {n} pairs")
+    pick, n_top = readable_pairs(n, score, max_pairs, np.random.default_rng(rng_seed))
     sp1, sp2, slab = p1[pick], p2[pick], label[pick]
+    cmap = matplotlib.colormaps["plasma"]
+    norm = matplotlib.colors.Normalize(0.0, 1.0)
+    colors = None if score is None else cmap(norm(score[pick]))
 
     pts = np.concatenate([vertices, sp1, sp2]) if len(vertices) or len(pick) else np.zeros((1, 3))
     lo, hi = pts.min(axis=0), pts.max(axis=0)
@@ -150,16 +198,24 @@ def object_png(
     for i, (elev, azim) in enumerate(_VIEWS):
         ax = fig.add_subplot(1, 2, i + 1, projection="3d", computed_zorder=False)
         _draw_mesh(ax, vertices, faces, alpha=0.85 if len(pick) else 1.0)
-        _draw_pairs(ax, sp1, sp2, slab, linewidth=0.8)
+        _draw_pairs(ax, sp1, sp2, slab, linewidth=0.8, colors=colors)
         _equal_aspect(ax, lo, hi)
         ax.view_init(elev=elev, azim=azim)
         _style_3d(ax)
-    counts = (
-        f"{n} pairs: {int(label.sum())} positive (green), {int(n - label.sum())} negative (red)"
-        f" — showing {len(pick)} ({int(slab.sum())} positive)"
-    )
+    if score is not None:
+        bar = fig.colorbar(
+            matplotlib.cm.ScalarMappable(norm=norm, cmap=cmap),
+            cax=fig.add_axes([0.93, 0.15, 0.012, 0.6]),
+            label="antipodal score (solid: positive, dashed: negative)",
+        )
+        bar.ax.tick_params(labelsize=7)
+    shown = f"showing {len(pick)} ({int(slab.sum())} positive)"
+    if n_top:
+        shown += f": the top {n_top} by score and {len(pick) - n_top} at random"
+    pos, neg = ("", "") if score is not None else (" (green)", " (red)")
+    counts = f"{n} pairs: {int(label.sum())} positive{pos}, {int(n - label.sum())} negative{neg} — {shown}"
     fig.suptitle(f"{title}\n{counts}" if title else counts, fontsize=10)
-    fig.subplots_adjust(left=0.0, right=1.0, bottom=0.02, top=0.86, wspace=0.0)
+    fig.subplots_adjust(left=0.0, right=0.92 if score is not None else 1.0, bottom=0.02, top=0.86, wspace=0.0)
     return _save(fig, path, dpi)
 
 
@@ -228,14 +284,15 @@ def _depth_panel(ax, image: np.ndarray, title: str, vmin: float, vmax: float):
 
 
 def _slice_panel(ax, values: np.ndarray, observed: np.ndarray, extent, title, xlabel, ylabel):
-    """One TSDF slice, rows along the second axis; unobserved voxels grey."""
-    cmap = matplotlib.colormaps["RdBu"].with_extremes(bad="0.6")
+    """One TSDF slice, rows along the second axis; unobserved voxels grey, named in a legend."""
+    cmap = matplotlib.colormaps["RdBu"].with_extremes(bad=UNOBSERVED)
     data = np.ma.masked_where(~observed, values.astype(np.float32))
     im = ax.imshow(data.T, origin="lower", extent=extent, cmap=cmap, vmin=-1, vmax=1, interpolation="nearest")
     ax.set_title(title, fontsize=8)
     ax.set_xlabel(xlabel, fontsize=7)
     ax.set_ylabel(ylabel, fontsize=7)
     ax.tick_params(labelsize=6)
+    ax.legend(handles=[Patch(facecolor=UNOBSERVED, label="unobserved")], loc="upper right", fontsize=6)
     return im
 
 
@@ -346,7 +403,9 @@ def scene_png(
         "z [m]",
     )
     fig.colorbar(
-        im, cax=fig.axes[-1].inset_axes([1.03, 0.0, 0.04, 1.0]), label="TSDF / truncation"
+        im,
+        cax=fig.axes[-1].inset_axes([1.03, 0.0, 0.04, 1.0]),
+        label="TSDF / truncation (-1 inside, +1 free)",
     ).ax.tick_params(labelsize=7)
     info = fig.add_subplot(gs[1, 3])
     info.axis("off")
@@ -420,6 +479,14 @@ def _rgba(color, alpha: float = 1.0) -> np.ndarray:
     return np.array([*(np.asarray(to_rgb(color)) * 255), alpha * 255]).round().astype(np.uint8)
 
 
+def _extras_value(value: Any) -> Any:
+    """A JSON-friendly scalar for glTF extras (NaN becomes None)."""
+    value = np.asarray(value).item()
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
+
+
 def scene_glb(
     meshes_world: list[trimesh.Trimesh],
     p1: np.ndarray,
@@ -427,25 +494,38 @@ def scene_glb(
     label: np.ndarray,
     path: str | Path,
     *,
+    names: Sequence[str] | None = None,
+    pair_extras: Mapping[str, np.ndarray] | None = None,
     radius: float = 0.0008,
     tray: bool = True,
 ) -> Path:
     """Binary glTF of a scene: the posed object meshes, the tray and each pair as a thin cylinder.
 
-    Geometries (node names): ``object_<k>`` for each mesh (pastel colours), ``tray`` (grey, when
-    ``tray``) and ``pair_<j>`` per pair, green for label true, red for false (a degenerate pair
-    p1 = p2 becomes a small ball). Meshes and pairs are in the world frame. ``trimesh.load`` reads
-    it back as a `trimesh.Scene` with len(meshes_world) + 1 + N geometries. Returns ``path``.
+    Nodes (and their geometries): one per mesh, named ``names[k]`` (e.g. the object keys; default
+    ``object_<k>``), pastel colours, with extras ``{"name": ...}``; ``tray`` (grey, when ``tray``);
+    ``pair_<j>`` per pair, green for label true, red for false (a degenerate pair p1 = p2 becomes
+    a small ball), with extras ``{"label": ..., **{name: values[j]}}`` from ``pair_extras`` (arrays
+    [N]; NaN is written as null). Meshes and pairs are in the world frame. ``trimesh.load`` reads it
+    back as a `trimesh.Scene` whose geometries carry the extras in their ``metadata``. Returns
+    ``path``.
     """
     from datagen.tray import tray_mesh
 
     p1, p2, label = _as_pairs(p1, p2, label)
+    names = [f"object_{k}" for k in range(len(meshes_world))] if names is None else list(names)
+    if len(names) != len(meshes_world) or len(set(names)) != len(names):
+        raise ValueError(f"need {len(meshes_world)} distinct names, got {names}")
+    extras = {k: np.asarray(v).reshape(-1) for k, v in (pair_extras or {}).items()}
+    for key, values in extras.items():
+        if len(values) != len(label):
+            raise ValueError(f"pair extra {key!r} has {len(values)} values for {len(label)} pairs")
     scene = trimesh.Scene()
     palette = matplotlib.colormaps["Pastel1"]
-    for k, mesh in enumerate(meshes_world):
+    for k, (mesh, name) in enumerate(zip(meshes_world, names, strict=True)):
         m = mesh.copy()
         m.visual = trimesh.visual.ColorVisuals(m, face_colors=_rgba(palette(k % palette.N)))
-        scene.add_geometry(m, geom_name=f"object_{k}", node_name=f"object_{k}")
+        m.metadata = {"name": name}
+        scene.add_geometry(m, geom_name=name, node_name=name)
     if tray:
         t = tray_mesh()
         t.visual = trimesh.visual.ColorVisuals(t, face_colors=_rgba("0.7"))
@@ -453,8 +533,52 @@ def scene_glb(
     for j in range(len(label)):
         c = _pair_cylinder(p1[j], p2[j], radius)
         c.visual = trimesh.visual.ColorVisuals(c, face_colors=_rgba(POSITIVE if label[j] else NEGATIVE))
+        c.metadata = {"label": bool(label[j]), **{k: _extras_value(v[j]) for k, v in extras.items()}}
         scene.add_geometry(c, geom_name=f"pair_{j}", node_name=f"pair_{j}")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(scene.export(file_type="glb"))
+    return path
+
+
+# ----------------------------------------------------------------------------------- PLY
+
+_PLY_TYPES = {"u1": "uchar", "i4": "int", "f4": "float"}
+
+
+def contacts_ply(
+    p1: np.ndarray, p2: np.ndarray, attributes: Mapping[str, np.ndarray], path: str | Path
+) -> Path:
+    """Binary PLY point set of the contacts: 2N points, p1 of every pair then p2 (world, m).
+
+    Vertex properties: ``x, y, z`` (float), ``pair`` (int, the pair's index), ``contact`` (uchar,
+    1 or 2) and one per `attributes` entry (arrays [N], repeated on both contacts; booleans and
+    uint8 as uchar, other integers as int, the rest as float). Readable by any PLY reader
+    (trimesh keeps the properties in ``metadata["_ply_raw"]``). Returns ``path``.
+    """
+    p1 = np.asarray(p1, np.float64).reshape(-1, 3)
+    p2 = np.asarray(p2, np.float64).reshape(-1, 3)
+    n = len(p1)
+    columns: dict[str, np.ndarray] = {
+        "x": np.concatenate([p1[:, 0], p2[:, 0]]).astype("<f4"),
+        "y": np.concatenate([p1[:, 1], p2[:, 1]]).astype("<f4"),
+        "z": np.concatenate([p1[:, 2], p2[:, 2]]).astype("<f4"),
+        "pair": np.tile(np.arange(n), 2).astype("<i4"),
+        "contact": np.repeat(np.array([1, 2], np.uint8), n),
+    }
+    for name, values in attributes.items():
+        values = np.asarray(values).reshape(-1)
+        if len(values) != n:
+            raise ValueError(f"attribute {name!r} has {len(values)} values for {n} pairs")
+        kind = "u1" if values.dtype in (np.bool_, np.uint8) else "<i4" if values.dtype.kind in "iu" else "<f4"
+        columns[name] = np.tile(values, 2).astype(kind)
+    table = np.empty(2 * n, dtype=[(k, v.dtype) for k, v in columns.items()])
+    for k, v in columns.items():
+        table[k] = v
+    header = ["ply", "format binary_little_endian 1.0", f"element vertex {2 * n}"]
+    header += [f"property {_PLY_TYPES[v.dtype.str[1:]]} {k}" for k, v in columns.items()]
+    header.append("end_header")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(("\n".join(header) + "\n").encode() + table.tobytes())
     return path

@@ -23,11 +23,13 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
-import pybullet as pb
 import trimesh
 from scipy.spatial import ConvexHull
 
+from datagen.quiet import import_pybullet
 from datagen.tray import FLOOR_Z, inside_tray, tray_boxes
+
+pb = import_pybullet()
 
 __all__ = ["SettleParams", "drop_objects", "body_frame"]
 

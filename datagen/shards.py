@@ -205,6 +205,21 @@ class ShardReader:
         """The attributes of item `key` alone, without reading its arrays."""
         return {k: _decode(v) for k, v in self._file[self.group_name][key].attrs.items()}
 
+    def read_dataset(self, key: str, name: str) -> np.ndarray:
+        """One dataset `name` of item `key`, without the item's other arrays."""
+        return self._file[self.group_name][key][name][()]
+
+    def item_shapes(self, key: str) -> dict[str, tuple[int, ...]]:
+        """The shape of every dataset of item `key` (names as in `__getitem__`), without reading them."""
+        shapes: dict[str, tuple[int, ...]] = {}
+
+        def collect(name: str, obj: h5py.HLObject) -> None:
+            if isinstance(obj, h5py.Dataset):
+                shapes[name] = tuple(obj.shape)
+
+        self._file[self.group_name][key].visititems(collect)
+        return shapes
+
     def __iter__(self) -> Iterator[tuple[str, Item]]:
         for key in self.keys():
             yield key, self[key]

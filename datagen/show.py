@@ -2,63 +2,185 @@
 
 from __future__ import annotations
 
-from itertools import islice
 from pathlib import Path
 
+import numpy as np
 import trimesh
 
-from datagen.preview import object_png, scene_glb, scene_png
+from datagen.errors import DatagenError
+from datagen.preview import contacts_ply, object_png, scene_glb, scene_png
 from datagen.record import Record
 from datagen.scene_labels import scene_mesh
-from datagen.stats import iter_items
+from datagen.shards import Item, ShardReader
+from datagen.stages import get_stage
+from datagen.stages.mine import pair_patterns
 
 
-def show(directory: Path, out: Path, *, objects: int = 4, scenes: int = 2) -> list[Path]:
-    """PNGs of the first `objects` analysed objects (pairs coloured by label) and `scenes` scenes."""
+def read_item(record: Record, stage: str, key: str) -> Item | None:
+    """Item `key` of `stage` from its shard, or None where the stage has no such item."""
+    entry = record.item_locations(stage).get(key)
+    if entry is None:
+        return None
+    spec = get_stage(stage)
+    with ShardReader(record.directory / entry["path"], spec.schema, spec.schema_version) as shard:
+        return shard[key]
+
+
+def _keys_hint(directory: Path, stage: str) -> str:
+    return f"list them with `datagen ls {directory} {get_stage(stage).directory}`"
+
+
+def spread_over_sets(keys: list[str], count: int) -> list[str]:
+    """Up to `count` object keys ('<set>.<id>'), taken from each set in turn, in key order."""
+    by_set: dict[str, list[str]] = {}
+    for key in sorted(keys):
+        by_set.setdefault(key.split(".", 1)[0], []).append(key)
+    chosen: list[str] = []
+    for rank in range(max((len(v) for v in by_set.values()), default=0)):
+        chosen += [v[rank] for v in by_set.values() if rank < len(v)]
+    return chosen[:count]
+
+
+def show(
+    directory: Path,
+    out: Path,
+    *,
+    keys: list[str] | None = None,
+    objects: int = 4,
+    scenes: int = 2,
+    max_pairs: int = 60,
+) -> list[Path]:
+    """PNG previews; returns the paths written.
+
+    `keys`: object keys ('household.duck') or scene ids ('scene_000000') to preview; without
+    them, `objects` objects spread over the object sets (every set gets its turn, so a
+    dataset's household objects are not hidden behind its primitives) and the first `scenes`
+    scenes. An object shows its mesh and a readable subset of its analysed pairs, coloured by
+    antipodal score; a scene its depth, TSDF slices and surface with the visible pairs.
+    """
     record = Record.load(directory)
-    meshes = dict(iter_items(record, "objects")) if record.stage_shards("objects") else {}
+    object_keys = sorted(record.item_locations("objects"))
+    scene_keys = sorted(record.item_locations("scenes"))
+    if keys:
+        unknown = [k for k in keys if k not in object_keys and k not in scene_keys]
+        if unknown:
+            raise DatagenError(
+                f"{directory}: no object or scene {', '.join(map(repr, unknown))}; "
+                f"{_keys_hint(directory, 'objects')} or {_keys_hint(directory, 'scenes')}"
+            )
+        chosen_objects = [k for k in keys if k in object_keys]
+        chosen_scenes = [k for k in keys if k in scene_keys]
+    else:
+        chosen_objects = spread_over_sets(object_keys, objects)
+        chosen_scenes = scene_keys[:scenes]
     written = []
-    if record.stage_shards("analyze"):
-        for key, item in islice(iter_items(record, "analyze"), objects):
-            mesh, ds = meshes[key]["datasets"], item["datasets"]
-            path = out / f"object_{key}.png"
-            written.append(
-                object_png(mesh["vertices"], mesh["faces"], ds["p1"], ds["p2"], ds["label"], path, title=key)
+    for key in chosen_objects:
+        mesh = read_item(record, "objects", key)["datasets"]
+        grasps = read_item(record, "analyze", key)
+        ds = grasps["datasets"] if grasps else {"p1": np.zeros((0, 3)), "p2": np.zeros((0, 3))}
+        written.append(
+            object_png(
+                mesh["vertices"],
+                mesh["faces"],
+                ds["p1"],
+                ds["p2"],
+                ds.get("label", np.zeros(0, bool)),
+                out / f"object_{key}.png",
+                score=ds.get("score", np.zeros(0)),
+                max_pairs=max_pairs,
+                title=key if grasps else f"{key} (not analysed)",
             )
-    if record.stage_shards("scenes"):
-        for key, item in islice(iter_items(record, "scenes"), scenes):
-            ds, attrs = item["datasets"], item["attrs"]
-            written.append(
-                scene_png(
-                    ds["depth"],
-                    ds["tsdf"],
-                    ds["weight"],
-                    ds["snapshot_frames"],
-                    ds["p1"],
-                    ds["p2"],
-                    ds["label"],
-                    ds["visible"],
-                    attrs["volume_origin"],
-                    attrs["voxel_size"],
-                    out / f"{key}.png",
-                    title=key,
-                )
+        )
+    for key in chosen_scenes:
+        item = read_item(record, "scenes", key)
+        ds, attrs = item["datasets"], item["attrs"]
+        written.append(
+            scene_png(
+                ds["depth"],
+                ds["tsdf"],
+                ds["weight"],
+                ds["snapshot_frames"],
+                ds["p1"],
+                ds["p2"],
+                ds["label"],
+                ds["visible"],
+                attrs["volume_origin"],
+                attrs["voxel_size"],
+                out / f"{key}.png",
+                title=key,
             )
+        )
     return written
 
 
-def export_glb(directory: Path, scene_id: str, path: Path) -> Path:
-    """The scene's posed objects, the tray and its pairs (green positive, red negative) as a .glb."""
+def scene_pairs(
+    record: Record, scene_id: str, scene: dict[str, np.ndarray], snapshot: int | None = None
+) -> dict[str, np.ndarray]:
+    """The pairs of a scene item's datasets to export: p1, p2 (world, m), label, pattern, width, score.
+
+    `snapshot` None: the scene's own pairs, pattern as the mine stage assigns it (0 positive,
+    1 physics negative, 2 scene negative); a snapshot k: the pairs mined into sample
+    '<scene_id>.s<k>', with their stored patterns (3: re-matched). score: the pair's antipodal
+    score from the grasps shard (NaN for a re-matched pair, which the analysis never scored).
+    """
+    score = np.full(len(scene["label"]), np.nan)
+    for i, key in enumerate(k.decode() for k in scene["object_ids"]):
+        grasps = read_item(record, "analyze", key)
+        mine = scene["pair_object"] == i
+        if grasps is not None:
+            score[mine] = grasps["datasets"]["score"][scene["pair_index"][mine]]
+    if snapshot is None:
+        p1, p2, label = scene["p1"], scene["p2"], scene["label"]
+        pattern = pair_patterns(label, scene["physics"])
+    else:
+        key = f"{scene_id}.s{snapshot}"
+        sample = read_item(record, "mine", key)
+        if sample is None:
+            raise DatagenError(
+                f"{record.directory}: no sample {key!r}; {_keys_hint(record.directory, 'mine')}"
+            )
+        p1, p2, label, pattern = (sample["datasets"][n] for n in ("p1", "p2", "label", "pattern"))
+        # positives and patterns 1-2 are scene pairs, copied exactly; re-matched ones are new
+        scene_index = {
+            a.tobytes() + b.tobytes(): j
+            for j, (a, b) in enumerate(zip(scene["p1"], scene["p2"], strict=True))
+        }
+        found = [scene_index.get(a.tobytes() + b.tobytes(), -1) for a, b in zip(p1, p2, strict=True)]
+        score = np.append(score, np.nan)[np.asarray(found, np.int64)]  # -1: the NaN appended
+    width = np.linalg.norm(p2.astype(np.float64) - p1, axis=1)
+    return {"p1": p1, "p2": p2, "label": label, "pattern": pattern, "width": width, "score": score}
+
+
+def export_scene(
+    directory: Path,
+    scene_id: str,
+    *,
+    glb: Path | None = None,
+    ply: Path | None = None,
+    snapshot: int | None = None,
+) -> list[Path]:
+    """Write a scene for 3D viewers: a .glb of its posed objects (nodes named by object key), the
+    tray and its pairs (label, pattern, width and score in each pair's glTF extras), and/or a .ply
+    point set of the contacts with those attributes (`scene_pairs` says which pairs)."""
     record = Record.load(directory)
-    scenes = dict(iter_items(record, "scenes"))
-    if scene_id not in scenes:
-        raise KeyError(f"{directory}: no scene {scene_id!r} (have {', '.join(sorted(scenes)[:5])}, ...)")
-    ds = scenes[scene_id]["datasets"]
-    objects = dict(iter_items(record, "objects"))
-    meshes = []
-    for key, pose in zip(ds["object_ids"], ds["object_poses"], strict=True):
-        obj = objects[key.decode()]["datasets"]
-        meshes.append(
-            scene_mesh([trimesh.Trimesh(obj["vertices"], obj["faces"], process=False)], pose[None], [])
+    item = read_item(record, "scenes", scene_id)
+    if item is None:
+        raise DatagenError(f"{directory}: no scene {scene_id!r}; {_keys_hint(directory, 'scenes')}")
+    ds = item["datasets"]
+    pairs = scene_pairs(record, scene_id, ds, snapshot)
+    extras = {name: pairs[name] for name in ("pattern", "width", "score")}
+    written = []
+    if glb is not None:
+        keys = [k.decode() for k in ds["object_ids"]]
+        meshes = []
+        for key, pose in zip(keys, ds["object_poses"], strict=True):
+            obj = read_item(record, "objects", key)["datasets"]
+            meshes.append(
+                scene_mesh([trimesh.Trimesh(obj["vertices"], obj["faces"], process=False)], pose[None], [])
+            )
+        written.append(
+            scene_glb(meshes, pairs["p1"], pairs["p2"], pairs["label"], glb, names=keys, pair_extras=extras)
         )
-    return scene_glb(meshes, ds["p1"], ds["p2"], ds["label"], path)
+    if ply is not None:
+        written.append(contacts_ply(pairs["p1"], pairs["p2"], {"label": pairs["label"], **extras}, ply))
+    return written

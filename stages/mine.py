@@ -23,6 +23,15 @@ from datagen.stage import ItemContext, Stage, WorkItem
 POSITIVE, PHYSICS_NEGATIVE, SCENE_NEGATIVE, REMATCHED_NEGATIVE = 0, 1, 2, 3
 
 
+def pair_patterns(label: np.ndarray, physics: np.ndarray) -> np.ndarray:
+    """[N] uint8 pattern of each scene pair (scenes shard `label`, `physics`): POSITIVE where
+    labelled, else PHYSICS_NEGATIVE where not physics-valid, else SCENE_NEGATIVE (valid in
+    physics, but no approach is free in the scene and executable)."""
+    return np.where(label, POSITIVE, np.where(physics != VALID, PHYSICS_NEGATIVE, SCENE_NEGATIVE)).astype(
+        np.uint8
+    )
+
+
 def plan(manifest: dict[str, Any], upstream: dict[str, list[str]]) -> list[WorkItem]:
     """Item '<scene id>.s<k>' for snapshot k of every scene."""
     snapshots = len(manifest["scenes"]["snapshot_frames"])
@@ -87,10 +96,11 @@ def process(work: WorkItem, ctx: ItemContext) -> Item:
     ds, attrs = scene["datasets"], scene["attrs"]
     visible = ds["visible"][:, k]
     label, physics = ds["label"], ds["physics"]
-    positives = _take(np.flatnonzero(visible & label), p["max_positives"], rng)
+    pair_pattern = pair_patterns(label, physics)
+    positives = _take(np.flatnonzero(visible & (pair_pattern == POSITIVE)), p["max_positives"], rng)
     pools = {
-        PHYSICS_NEGATIVE: np.flatnonzero(visible & (physics != VALID)),
-        SCENE_NEGATIVE: np.flatnonzero(visible & (physics == VALID) & ~label),
+        pattern: np.flatnonzero(visible & (pair_pattern == pattern))
+        for pattern in (PHYSICS_NEGATIVE, SCENE_NEGATIVE)
     }
     max_width = load_gripper(ctx.manifest["analyze"]["gripper"]).max_opening
     i, j = rematch(

@@ -60,3 +60,14 @@ def contents(record_dir: Path) -> dict[str, object]:
         "shards": {s["path"]: (s["content_hash"], tuple(s["items"])) for s in record.shards},
         "failed": sorted((f["stage"], f["key"]) for f in record.failed),
     }
+
+
+@pytest.fixture(scope="session")
+def quickstart(tmp_path_factory) -> tuple[Path, dict, object]:
+    """The shipped quickstart manifest, run once per test session: (directory, manifest, record)."""
+    from datagen.runner import run
+
+    out = tmp_path_factory.mktemp("quickstart") / "data"
+    manifest = load_manifest(REPO / "manifests" / "quickstart.toml")
+    record = run(manifest, out, jobs=2, progress=False)
+    return out, manifest, record

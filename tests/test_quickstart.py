@@ -2,28 +2,13 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
-import pytest
 from datagen.stages.mine import PHYSICS_NEGATIVE, POSITIVE, SCENE_NEGATIVE
 
-from datagen.manifest import load_manifest
 from datagen.record import Record
-from datagen.runner import run
 from datagen.scene_labels import VALID
 from datagen.stats import dataset_stats, iter_items
 from datagen.verify import verify_dataset
-
-REPO = Path(__file__).resolve().parent.parent
-
-
-@pytest.fixture(scope="module")
-def quickstart(tmp_path_factory):
-    out = tmp_path_factory.mktemp("quickstart") / "data"
-    manifest = load_manifest(REPO / "manifests" / "quickstart.toml")
-    record = run(manifest, out, jobs=2, progress=False)
-    return out, manifest, record
 
 
 def test_quickstart_runs_every_stage_and_verifies(quickstart):

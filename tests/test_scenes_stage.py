@@ -120,13 +120,13 @@ def test_stored_scene_mask_agrees_with_python_fcl_on_the_rebuilt_scene(tiny):
 
 
 def test_show_and_export_write_previews_of_the_dataset(tiny, tmp_path):
-    from datagen.show import export_glb, show
+    from datagen.show import export_scene, show
 
     base, _ = tiny
     written = show(base / "j1", tmp_path / "png", objects=2, scenes=1)
     assert [p.name for p in written][-1] == "scene_000000.png" and len(written) == 3
     assert all(p.stat().st_size > 10_000 for p in written)
-    glb = export_glb(base / "j1", "scene_000000", tmp_path / "s.glb")
+    (glb,) = export_scene(base / "j1", "scene_000000", glb=tmp_path / "s.glb")
     scene = trimesh.load(glb)
     item = dict(iter_items(Record.load(base / "j1"), "scenes"))["scene_000000"]["datasets"]
     assert len(scene.geometry) == len(item["object_ids"]) + 1 + len(item["p1"])
