@@ -481,9 +481,8 @@ def test_unknown_scene_id_in_export_lists_how_to_find_ids(tmp_path, small_manife
     assert main(["export", str(out), "scene_000007", "--glb", str(tmp_path / "x.glb")]) == 2
     err = capsys.readouterr().err.strip()
     assert err == (
-        f"datagen: error: {out}: no scene 'scene_000007' in this dataset (0 scenes: none); `datagen status "
-        f'{out}` counts them, and {out / "dataset.json"} lists every id ("splits", and each scenes '
-        'shard\'s "items")'
+        f"datagen: error: {out}: no scene 'scene_000007' in this dataset (0 scenes: none); "
+        f"list them with `datagen ls {out} scenes`"
     )
     assert not (tmp_path / "x.glb").exists()
 
