@@ -31,6 +31,7 @@ from mpl_toolkits.mplot3d import Axes3D
 from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
 
 from datagen.antipodal import face_normals
+from datagen.tsdf import surface_mesh
 
 __all__ = ["marching_cubes_surface", "object_png", "scene_glb", "scene_png"]
 
@@ -176,39 +177,11 @@ def marching_cubes_surface(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Zero-level surface of one TSDF volume [X,Y,Z]: (vertices [V,3] world m, faces [F,3]).
 
-    Only cubes whose 8 corner voxels were observed (weight > 0) are meshed, so the jump from
-    observed inside (-1) to unobserved (+1) makes no surface. Voxel (i,j,k) sits at its centre,
-    origin + (i+½, j+½, k+½)·voxel. Needs scikit-image (`ImportError` otherwise); empty arrays when
-    the volume has no zero crossing.
+    `datagen.tsdf.surface_mesh` without the normals: only cubes whose 8 corner voxels were
+    observed are meshed; empty arrays when the volume has no zero crossing.
     """
-    from skimage.measure import marching_cubes
-
-    vol = np.asarray(tsdf, np.float32)
-    observed = np.ones(vol.shape, bool) if weight is None else np.asarray(weight) > 0
-    empty = (np.zeros((0, 3)), np.zeros((0, 3), np.int64))
-    if vol.ndim != 3 or min(vol.shape) < 2 or not observed.any():
-        return empty
-    if not float(vol[observed].min()) < 0.0 < float(vol[observed].max()):
-        return empty
-    try:
-        verts, faces, _, _ = marching_cubes(vol, level=0.0, step_size=step_size)
-    except (ValueError, RuntimeError):  # no crossing
-        return empty
-    # keep the faces of cubes whose 8 corners are observed: a face lies inside its cube, so the
-    # floor of its centroid (in units of the step) names the cube's lower corner
-    s = max(int(step_size), 1)
-    lower = np.floor(verts[faces].mean(axis=1) / s).astype(np.int64) * s
-    keep = np.ones(len(faces), bool)
-    hi = np.array(vol.shape) - 1
-    for corner in np.array(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij")).reshape(3, -1).T:
-        idx = np.minimum(lower + s * corner, hi)
-        keep &= observed[idx[:, 0], idx[:, 1], idx[:, 2]]
-    faces = faces[keep]
-    if not len(faces):
-        return empty
-    used, faces = np.unique(faces, return_inverse=True)
-    verts = np.asarray(volume_origin, np.float64) + (verts[used] + 0.5) * voxel_size
-    return verts, faces.reshape(-1, 3).astype(np.int64)
+    verts, faces, _ = surface_mesh(tsdf, weight, volume_origin, voxel_size, step_size=step_size)
+    return verts, faces
 
 
 def _near_zero_points(tsdf, weight, volume_origin, voxel_size, band: float = 0.3) -> np.ndarray:

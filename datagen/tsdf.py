@@ -34,6 +34,7 @@ __all__ = [
     "fuse_snapshots",
     "observed_surface",
     "sample_volume",
+    "surface_mesh",
     "voxel_centers",
 ]
 
@@ -202,3 +203,51 @@ def observed_surface(
     samples, corners, inside = _trilinear([tsdf, weight], points, origin, voxel)
     seen = np.all(corners[1] > 0, axis=1)
     return inside & seen & (np.abs(samples[0]) <= thresh)
+
+
+def surface_mesh(
+    tsdf: np.ndarray,
+    weight: np.ndarray | None,
+    origin: Sequence[float] = VOLUME_ORIGIN,
+    voxel: float = VOXEL_SIZE,
+    *,
+    step_size: int = 1,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Zero-level surface of one volume [X,Y,Z] by marching cubes (scikit-image): (vertices [V,3]
+    world m, faces [F,3], unit normals [V,3] pointing out of the objects, towards positive tsdf).
+
+    Only cubes whose 8 corner voxels were observed (weight > 0; ``weight`` None: all) are meshed,
+    so the jump from observed inside (-1) to unobserved (+1) makes no surface. ``step_size``
+    voxels per marching-cubes cell. Empty arrays when the volume has no zero crossing.
+    """
+    from skimage.measure import marching_cubes
+
+    vol = np.asarray(tsdf, np.float32)
+    observed = np.ones(vol.shape, bool) if weight is None else np.asarray(weight) > 0
+    empty = (np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros((0, 3)))
+    if vol.ndim != 3 or min(vol.shape) < 2 or not observed.any():
+        return empty
+    if not float(vol[observed].min()) < 0.0 < float(vol[observed].max()):
+        return empty
+    try:
+        verts, faces, normals, _ = marching_cubes(vol, level=0.0, step_size=step_size)
+    except (ValueError, RuntimeError):  # no crossing
+        return empty
+    # keep the faces of cubes whose 8 corners are observed: a face lies inside its cube, so the
+    # floor of its centroid (in units of the step) names the cube's lower corner
+    s = max(int(step_size), 1)
+    lower = np.floor(verts[faces].mean(axis=1) / s).astype(np.int64) * s
+    keep = np.ones(len(faces), bool)
+    hi = np.array(vol.shape) - 1
+    for corner in np.array(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij")).reshape(3, -1).T:
+        idx = np.minimum(lower + s * corner, hi)
+        keep &= observed[idx[:, 0], idx[:, 1], idx[:, 2]]
+    faces = faces[keep]
+    if not len(faces):
+        return empty
+    used, faces = np.unique(faces, return_inverse=True)
+    verts = np.asarray(origin, np.float64) + (verts[used] + 0.5) * voxel
+    # scikit-image's normals follow the descending gradient (into the objects): flip them
+    normals = -np.asarray(normals[used], np.float64)
+    normals /= np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
+    return verts, faces.reshape(-1, 3).astype(np.int64), normals

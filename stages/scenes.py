@@ -3,15 +3,14 @@
 Per scene: draw objects, drop them into the tray in PyBullet, render T depth views (exact ray
 casting of the same meshes, which agrees with PyBullet's renderer), add Kinect-style noise,
 store uint16 depth, fuse TSDF snapshots from the stored depth, and move every object's tried
-pairs into the scene with their physics verdict, scene free mask and visibility.
+pairs into the scene with their physics verdict, scene free mask and visibility. The construction
+without labels (`construct_scene`: drop, render, noise, fuse) also builds the evaluator's
+held-out scenes.
 """
 
 from __future__ import annotations
 
 import json
-import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -39,7 +38,8 @@ from datagen.scene_labels import (
 )
 from datagen.scene_sim import drop_objects
 from datagen.shards import Item
-from datagen.stage import ItemContext, Stage, WorkItem
+from datagen.stage import Inputs, ItemContext, Stage, WorkItem
+from datagen.timing import timed
 from datagen.tray import tray_mesh
 from datagen.tsdf import fuse_snapshots, observed_surface
 
@@ -54,8 +54,9 @@ def plan(manifest: dict[str, Any], upstream: dict[str, list[str]]) -> list[WorkI
     ]
 
 
-def _object(ctx: ItemContext, key: str) -> dict[str, Any]:
-    item = ctx.inputs.get("objects", key)
+def scene_object(inputs: Inputs, key: str) -> dict[str, Any]:
+    """Object `key` of the objects shards as `drop_objects` takes it (mesh, parts, mass, friction)."""
+    item = inputs.get("objects", key)
     ds, attrs = item["datasets"], item["attrs"]
     return {
         "key": key,
@@ -115,27 +116,27 @@ def _labels(
     return out
 
 
-@contextmanager
-def _timed(timings: dict[str, float], phase: str) -> Iterator[None]:
-    start = time.perf_counter()
-    yield
-    timings[phase] = timings.get(phase, 0.0) + time.perf_counter() - start
-
-
 def process(work: WorkItem, ctx: ItemContext) -> Item:
     return build_scene(work, ctx, {})
 
 
-def build_scene(work: WorkItem, ctx: ItemContext, timings: dict[str, float]) -> Item:
-    """One scene; `timings` receives the seconds spent per phase (settle, render, noise, fuse, labels)."""
-    p = ctx.params
-    rng = ctx.rng
-    pool = sorted(ctx.inputs.locations["validate"])  # objects whose every stage succeeded
-    drawn = rng.choice(len(pool), min(work.payload["num_objects"], len(pool)), replace=False)
-    objects = {pool[i]: _object(ctx, pool[i]) for i in sorted(drawn)}
+def construct_scene(
+    objects: list[dict[str, Any]], rng: np.random.Generator, p: dict[str, Any], timings: dict[str, float]
+) -> dict[str, Any]:
+    """A scene without labels: drop `objects` (in this order) into the tray, render the views,
+    add the depth noise, fuse the TSDF snapshots of the stored depth (paper §4, §5.2).
+
+    `objects`: `scene_object` dicts with unique keys; `p`: the scene parameters of the [scenes]
+    section (cameras, noise, volume, settle, snapshot_frames); `rng` is drawn in this order: the
+    drop, the field of view, the camera poses, the noise. `timings` receives the seconds per phase
+    (settle, render, noise, fuse). Returns the kept objects' `keys` (drop order), `poses`
+    [K,4,4] object → world and analysis `meshes` (object frame); `removed` keys, `settle_time`,
+    `fov`, `K` [3,3], `extrinsics` [T,4,4], `depth` [T,H,W] uint16 (0.1 mm), `truncation` (m),
+    and `tsdf`, `weight` [S,X,Y,Z] (`datagen.tsdf.fuse_snapshots`).
+    """
     settle = {**p["settle"], "drop_z": tuple(p["settle"]["drop_z"])}
-    with _timed(timings, "settle"):
-        settled = drop_objects([objects[pool[i]] for i in drawn], rng, settle=settle)
+    with timed(timings, "settle"):
+        settled = drop_objects(objects, rng, settle=settle)
     keys, poses = settled["keys"], settled["poses"]
 
     fov = jittered_fov(rng, p["fov_deg"], p["fov_jitter_deg"])
@@ -143,11 +144,12 @@ def build_scene(work: WorkItem, ctx: ItemContext, timings: dict[str, float]) -> 
     extrinsics = camera_poses(
         rng, p["num_views"], radius=tuple(p["camera_radius"]), polar_deg=tuple(p["camera_polar_deg"])
     )
-    meshes = [trimesh.Trimesh(objects[k]["vertices"], objects[k]["faces"], process=False) for k in keys]
+    by_key = {obj["key"]: obj for obj in objects}
+    meshes = [trimesh.Trimesh(by_key[k]["vertices"], by_key[k]["faces"], process=False) for k in keys]
     world = scene_mesh(meshes, poses, [tray_mesh()])
-    with _timed(timings, "render"):
+    with timed(timings, "render"):
         depth = render_depth(world, extrinsics, K, p["width"], p["height"])
-    with _timed(timings, "noise"):
+    with timed(timings, "noise"):
         if p["noise"]:
             depth = kinect_noise(
                 depth, rng, K=K, disparity_step_px=p["disparity_step_px"], baseline=p["stereo_baseline"]
@@ -155,7 +157,7 @@ def build_scene(work: WorkItem, ctx: ItemContext, timings: dict[str, float]) -> 
         depth_u2 = depth_to_uint16(depth)
     # Fuse what is stored, so a user re-fusing the stored depth gets the same volumes.
     truncation = p["truncation_voxels"] * p["voxel_size"]
-    with _timed(timings, "fuse"):
+    with timed(timings, "fuse"):
         tsdf, weight = fuse_snapshots(
             uint16_to_depth(depth_u2),
             K,
@@ -166,7 +168,32 @@ def build_scene(work: WorkItem, ctx: ItemContext, timings: dict[str, float]) -> 
             shape=tuple(p["volume_shape"]),
             truncation=truncation,
         )
-    with _timed(timings, "labels"):
+    return {
+        "keys": keys,
+        "poses": poses,
+        "meshes": meshes,
+        "removed": settled["removed"],
+        "settle_time": float(settled["settle_time"]),
+        "fov": fov,
+        "K": K,
+        "extrinsics": extrinsics,
+        "depth": depth_u2,
+        "truncation": truncation,
+        "tsdf": tsdf,
+        "weight": weight,
+    }
+
+
+def build_scene(work: WorkItem, ctx: ItemContext, timings: dict[str, float]) -> Item:
+    """One scene; `timings` receives the seconds spent per phase (settle, render, noise, fuse, labels)."""
+    p = ctx.params
+    rng = ctx.rng
+    pool = sorted(ctx.inputs.locations["validate"])  # objects whose every stage succeeded
+    drawn = rng.choice(len(pool), min(work.payload["num_objects"], len(pool)), replace=False)
+    objects = {pool[i]: scene_object(ctx.inputs, pool[i]) for i in sorted(drawn)}
+    scene = construct_scene([objects[pool[i]] for i in drawn], rng, p, timings)
+    keys, poses, meshes, tsdf, weight = (scene[k] for k in ("keys", "poses", "meshes", "tsdf", "weight"))
+    with timed(timings, "labels"):
         labels = _labels(ctx, meshes, keys, poses)
     visible = (
         np.stack(
@@ -183,9 +210,9 @@ def build_scene(work: WorkItem, ctx: ItemContext, timings: dict[str, float]) -> 
     datasets = {
         "object_ids": np.array(keys, dtype="S"),
         "object_poses": poses,
-        "intrinsics": K,
-        "extrinsics": extrinsics,
-        "depth": depth_u2,
+        "intrinsics": scene["K"],
+        "extrinsics": scene["extrinsics"],
+        "depth": scene["depth"],
         "tsdf": tsdf,
         "weight": weight,
         "snapshot_frames": np.asarray(p["snapshot_frames"], np.int16),
@@ -195,10 +222,10 @@ def build_scene(work: WorkItem, ctx: ItemContext, timings: dict[str, float]) -> 
     attrs = {
         "volume_origin": list(map(float, p["volume_origin"])),
         "voxel_size": p["voxel_size"],
-        "truncation": truncation,
-        "fov_deg": fov,
-        "removed_objects": json.dumps(settled["removed"]),
-        "settle_time": float(settled["settle_time"]),
+        "truncation": scene["truncation"],
+        "fov_deg": scene["fov"],
+        "removed_objects": json.dumps(scene["removed"]),
+        "settle_time": scene["settle_time"],
         "num_pairs": int(len(labels["label"])),
         "num_positive": int(labels["label"].sum()),
     }
