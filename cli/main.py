@@ -9,9 +9,10 @@ from pathlib import Path
 from datagen.errors import DatagenError
 
 
-def _add_run_options(p: argparse.ArgumentParser) -> None:
+def _add_run_options(p: argparse.ArgumentParser, *, stages: bool = True) -> None:
     p.add_argument("--out", required=True, type=Path, help="dataset directory")
-    p.add_argument("--stages", default="", help="comma-separated subset of stages to run (default: all)")
+    if stages:
+        p.add_argument("--stages", default="", help="comma-separated subset of stages to run (default: all)")
     p.add_argument("--jobs", type=int, default=1, help="worker processes (joblib loky); -1 = all cores")
     p.add_argument("--backend", choices=["local", "dask"], default="local")
     p.add_argument("--scheduler", default=None, help="Dask scheduler address for --backend dask")
@@ -32,6 +33,11 @@ def _run(manifest: dict, args: argparse.Namespace) -> int:
         retry_failed=args.retry_failed,
         progress=not args.no_progress,
     )
+    return _report_failed(record)
+
+
+def _report_failed(record) -> int:
+    """Print the record's failed items to stderr; the exit status (1 if any)."""
     if record.failed:
         print(f"{len(record.failed)} item(s) failed (see {record.path}):", file=sys.stderr)
         for f in record.failed[:20]:
@@ -104,6 +110,36 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from datagen.evaluation.manifest import load_evaluation
+    from datagen.evaluation.report import write_report
+    from datagen.evaluation.run import run_evaluation
+
+    manifest = load_evaluation(args.manifest, scorer=args.scorer)
+    record = run_evaluation(
+        manifest,
+        args.out,
+        jobs=args.jobs,
+        backend=args.backend,
+        scheduler=args.scheduler,
+        retry_failed=args.retry_failed,
+        progress=not args.no_progress,
+    )
+    text, paths = write_report([args.out], args.out)
+    print(text + "\n".join(str(p) for p in paths))
+    return _report_failed(record)
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from datagen.evaluation.report import write_report
+
+    if len(args.dirs) > 1 and args.out is None:
+        raise DatagenError("several evaluations: name the report's folder with --out")
+    text, paths = write_report(args.dirs, args.out or args.dirs[0])
+    print(text + "\n".join(str(p) for p in paths))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="datagen", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -142,8 +178,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--glb", type=Path, required=True)
     p.set_defaults(func=cmd_export)
 
+    p = sub.add_parser(
+        "evaluate", help="detect grasps on held-out scenes, AS and CFR, and the report (resumable)"
+    )
+    p.add_argument("manifest", type=Path, help="evaluation manifest (schemas/eval-manifest.v1.json)")
+    p.add_argument(
+        "--scorer", default=None, help="replace evaluation.scorer: analytic, random, cpn:PATH, module:Class"
+    )
+    _add_run_options(p, stages=False)
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("report", help="Table-1 report of evaluations: Markdown, JSON, PNG")
+    p.add_argument("dirs", type=Path, nargs="+", help="evaluation directories, side by side")
+    p.add_argument("--out", type=Path, default=None, help="report folder (default: the one evaluation's)")
+    p.set_defaults(func=cmd_report)
+
     p = sub.add_parser("bench", help="per-stage throughput on this machine")
-    p.add_argument("stage", choices=["objects", "analyze", "validate", "scenes", "loader"])
+    p.add_argument("stage", choices=["objects", "analyze", "validate", "scenes", "loader", "detect"])
     p.add_argument("--dir", default="data/quickstart", help="dataset for `bench loader`")
     p.set_defaults(func=cmd_bench)
     return parser

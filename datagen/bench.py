@@ -228,12 +228,19 @@ def bench_loader(directory: str = "data/quickstart", num_pairs: int = 512, repea
     return "\n".join(lines)
 
 
+def bench_detect() -> str:
+    from datagen.evaluation.bench import format_benchmark, run_benchmark
+
+    return format_benchmark(run_benchmark())
+
+
 BENCHES = {
     "objects": bench_objects,
     "analyze": bench_analyze,
     "validate": bench_validate,
     "scenes": bench_scenes,
     "loader": bench_loader,
+    "detect": bench_detect,
 }
 
 

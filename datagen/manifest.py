@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from datagen.errors import ManifestError
-from datagen.schemas import resolve_manifest
+from datagen.schemas import resolve_layout
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -17,9 +17,10 @@ else:  # pragma: no cover - Python 3.10
     import tomli as tomllib
 
 
-def load_manifest(path: str | Path) -> dict[str, Any]:
+def load_manifest(path: str | Path, *, layout: str = "manifest") -> dict[str, Any]:
     """Parse and validate the manifest at `path`; every default resolved, folder paths absolute.
 
+    `layout`: the manifest kind (`schemas/<layout>.v1.json`), a dataset manifest by default.
     Raises ManifestError (naming the file, the key and what was expected) before any work starts.
     """
     path = Path(path)
@@ -29,7 +30,7 @@ def load_manifest(path: str | Path) -> dict[str, Any]:
         raise ManifestError(f"{path}: manifest not found") from exc
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ManifestError(f"{path}: not valid TOML ({exc})") from exc
-    return resolve_manifest(data, source=str(path), base_dir=path.resolve().parent)
+    return resolve_layout(data, layout, 1, source=str(path), base_dir=path.resolve().parent)
 
 
 def manifest_hash(manifest: dict[str, Any]) -> str:

@@ -4,6 +4,10 @@ A shard holds many items of one stage under `/<group>/<item_key>/`. An item is a
 `{"datasets": {name: ndarray}, "attrs": {name: value}}`; a dataset name may contain "/" to nest
 groups (`convex_parts/vertices`). Files are written under a temporary name, flushed, closed and
 renamed, so a file under its final name is complete (DESIGN.md §4.2).
+
+An attribute named `timings` (wall-clock seconds a run measured, e.g. of each detection step) is
+a measurement, not content: the content hash leaves it out, so the same work gives the same hash
+on a fast machine and a slow one.
 """
 
 from __future__ import annotations
@@ -98,8 +102,11 @@ def write_shard(
     return path
 
 
+UNHASHED_ATTRS = frozenset({"timings"})
+
+
 def _hash_attrs(h: Any, obj: h5py.HLObject) -> None:
-    for key in sorted(obj.attrs):
+    for key in sorted(set(obj.attrs) - UNHASHED_ATTRS):
         value = obj.attrs[key]
         h.update(b"A" + key.encode())
         if isinstance(value, np.ndarray):
@@ -109,7 +116,8 @@ def _hash_attrs(h: Any, obj: h5py.HLObject) -> None:
 
 
 def content_hash(path: Path) -> str:
-    """sha256 over every group, dataset (name, dtype, shape, bytes) and attribute, in sorted order.
+    """sha256 over every group, dataset (name, dtype, shape, bytes) and attribute (but `timings`),
+    in sorted order.
 
     Unlike the file's sha256 it ignores HDF5's internal layout, so equal content gives an equal hash
     even where the library lays bytes out differently.

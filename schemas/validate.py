@@ -63,8 +63,34 @@ def resolve_manifest(data: dict[str, Any], *, source: str, base_dir: Path) -> di
     Raises ManifestError naming `source`, the dotted key and what was expected. Keys marked
     `"path": true` are resolved to absolute paths against `base_dir` (the manifest's folder).
     """
-    layout = load_layout("manifest", 1)
-    return _resolve_table(data, layout["fields"], "", source, base_dir)
+    return resolve_layout(data, "manifest", 1, source=source, base_dir=base_dir)
+
+
+def resolve_layout(
+    data: dict[str, Any], name: str, version: int, *, source: str, base_dir: Path
+) -> dict[str, Any]:
+    """`resolve_manifest` against another manifest-like layout `name` of `version` (e.g. the
+    evaluation manifest's `eval-manifest.v1.json`).
+
+    A table may take its fields from another layout (``"fields_from": "manifest.v1#scenes"``,
+    dotted path of tables, less the names in ``"omit"``, plus its own ``"fields"``), and a table
+    marked ``"optional": true`` resolves to None when absent.
+    """
+    return _resolve_table(data, load_layout(name, version)["fields"], "", source, base_dir)
+
+
+def _table_fields(spec: dict[str, Any]) -> dict[str, Any]:
+    """The fields of a table spec, following `fields_from` (see `resolve_layout`)."""
+    ref = spec.get("fields_from")
+    if not ref:
+        return spec["fields"]
+    layout, _, path = ref.partition("#")
+    name, _, version = layout.rpartition(".v")
+    table = {"fields": load_layout(name, int(version))["fields"]}
+    for part in path.split("."):
+        table = table["fields"][part]
+    omit = set(spec.get("omit", []))
+    return {k: v for k, v in _table_fields(table).items() if k not in omit} | spec.get("fields", {})
 
 
 def _resolve_table(
@@ -86,13 +112,16 @@ def _resolve_table(
             if spec.get("required"):
                 raise ManifestError(f"{source}: missing required key '{key}' ({spec['description']})")
             if kind == "table":
-                out[name] = _resolve_table({}, spec["fields"], key + ".", source, base_dir)
+                optional = spec.get("optional")
+                out[name] = (
+                    None if optional else _resolve_table({}, _table_fields(spec), key + ".", source, base_dir)
+                )
             else:
                 out[name] = json.loads(json.dumps(spec.get("default")))
             continue
         value = data[name]
         if kind == "table":
-            out[name] = _resolve_table(value, spec["fields"], key + ".", source, base_dir)
+            out[name] = _resolve_table(value, _table_fields(spec), key + ".", source, base_dir)
         elif kind == "array":
             if not isinstance(value, list):
                 raise ManifestError(

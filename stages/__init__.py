@@ -6,8 +6,9 @@ from importlib import import_module
 
 from datagen.stage import Stage
 
-# Pipeline order; a stage reads only stages before it.
-STAGE_NAMES = ("objects", "analyze", "validate", "scenes", "mine")
+# Pipeline order; a stage reads only stages before it. `evaluate` runs in evaluations
+# (`datagen evaluate`), after `objects`.
+STAGE_NAMES = ("objects", "analyze", "validate", "scenes", "mine", "evaluate")
 
 
 def get_stage(name: str) -> Stage:

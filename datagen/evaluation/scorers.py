@@ -1,0 +1,171 @@
+"""Scorers of contact pairs for `detect_grasp`: one interface, four kinds named by a spec string.
+
+A scorer has ``score(tsdf [X,Y,Z], p1_voxel [N,3], p2_voxel [N,3]) -> [N]`` in [0, 1], the contacts
+in voxel coordinates (voxel centres at integers: (p - origin)/voxel - ½, `detect.to_voxel`).
+
+Specs (an evaluation manifest's ``evaluation.scorer``):
+
+- ``analytic``: no network. The paper's antipodal score s = cos α1 · cos α2 (§5.1) with the TSDF's
+  own normals: the gradient of the trilinear volume at each contact (central differences one voxel
+  apart), outward at p1 facing -g and at p2 facing g, g = (p2 - p1)/|p2 - p1|; negative cosines 0.
+- ``random``: uniform scores in [0, 1) from the attempt's own generator.
+- ``cpn:PATH``: a checkpoint of the trainer, through ``datagen.cpn.load(PATH, device)`` (needs the
+  ``train`` extra); PATH relative to the manifest's folder.
+- ``module:Class``: a user's class by import path (``package.module:Class``), built without
+  arguments; an ``identity()`` method, if it has one, adds its parameters to the record.
+
+`scorer_identity` resolves a spec, before any work, into what the evaluation's record keeps (the
+checkpoint's sha256, or the baseline's name and parameters); `make_scorer` builds the scorer from
+that identity in a worker.
+"""
+
+from __future__ import annotations
+
+import functools
+import importlib
+import inspect
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from datagen.errors import ItemError, ManifestError
+from datagen.evaluation.detect import Scorer
+from datagen.shards import file_sha256
+from datagen.tsdf import _trilinear
+
+__all__ = ["AnalyticScorer", "RandomScorer", "make_scorer", "scorer_identity"]
+
+
+def tsdf_normals(tsdf: np.ndarray, points_voxel: np.ndarray, step: float = 1.0) -> np.ndarray:
+    """Unit gradients [N,3] of the trilinear TSDF at voxel coordinates [N,3] (central differences
+    ``step`` voxels apart): outward normals of the surface there (0 where the gradient vanishes)."""
+    offsets = np.concatenate([np.eye(3), -np.eye(3)]) * step
+    probes = np.asarray(points_voxel, np.float64)[:, None, :] + offsets[None]  # [N,6,3]
+    # voxel coordinates are world coordinates of a volume with origin -½ and unit voxels
+    (values,), _, _ = _trilinear([tsdf], probes.reshape(-1, 3), (-0.5, -0.5, -0.5), 1.0)
+    values = values.reshape(-1, 6)
+    grad = values[:, :3] - values[:, 3:]
+    norm = np.linalg.norm(grad, axis=1, keepdims=True)
+    return np.divide(grad, norm, out=np.zeros_like(grad), where=norm > 0)
+
+
+class AnalyticScorer:
+    """The antipodal score of each pair from the TSDF's gradient normals (module docstring)."""
+
+    step = 1.0
+
+    def score(self, tsdf: np.ndarray, p1_voxel: np.ndarray, p2_voxel: np.ndarray) -> np.ndarray:
+        g = np.asarray(p2_voxel, np.float64) - np.asarray(p1_voxel, np.float64)
+        g /= np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
+        cos1 = -(tsdf_normals(tsdf, p1_voxel, self.step) * g).sum(axis=1)
+        cos2 = (tsdf_normals(tsdf, p2_voxel, self.step) * g).sum(axis=1)
+        return np.clip(cos1, 0.0, 1.0) * np.clip(cos2, 0.0, 1.0)
+
+
+class RandomScorer:
+    """Uniform scores in [0, 1) drawn from ``rng``: the baseline that knows nothing."""
+
+    def __init__(self, rng: np.random.Generator):
+        self.rng = rng
+
+    def score(self, tsdf: np.ndarray, p1_voxel: np.ndarray, p2_voxel: np.ndarray) -> np.ndarray:
+        return self.rng.random(len(p1_voxel))
+
+
+def _split(spec: str) -> tuple[str, str]:
+    kind, _, rest = spec.partition(":")
+    if kind in ("analytic", "random") and not rest:
+        return kind, ""
+    if kind == "cpn" and rest:
+        return "cpn", rest
+    if kind and rest and kind not in ("analytic", "random", "cpn"):
+        return "module", spec
+    raise ManifestError(
+        f"scorer {spec!r}: expected 'analytic', 'random', 'cpn:PATH' or 'module:Class' (package.module:Class)"
+    )
+
+
+def _cpn_module(spec: str) -> Any:
+    try:
+        from datagen import cpn
+    except ImportError as exc:
+        raise ManifestError(
+            f"scorer {spec!r} needs the trainer's inference API (datagen.cpn) and torch: "
+            f'pip install -e ".[train]" ({exc})'
+        ) from exc
+    return cpn
+
+
+def _user_class(spec: str) -> type:
+    module_name, _, class_name = spec.partition(":")
+    try:
+        cls = getattr(importlib.import_module(module_name), class_name)
+    except (ImportError, AttributeError) as exc:
+        raise ManifestError(
+            f"scorer {spec!r}: cannot import {class_name} from {module_name} ({exc})"
+        ) from exc
+    if not callable(getattr(cls, "score", None)):
+        raise ManifestError(f"scorer {spec!r}: {class_name} has no score(tsdf, p1_voxel, p2_voxel) method")
+    return cls
+
+
+def scorer_identity(spec: str, base_dir: Path, device: str = "") -> dict[str, Any]:
+    """What identifies the scorer of `spec` (see the module docstring); raises ManifestError for a
+    bad spec, a missing checkpoint or a missing `datagen.cpn`, before any work."""
+    kind, rest = _split(spec)
+    if kind == "analytic":
+        formula = "max(0, -n1.g) * max(0, n2.g), g = (p2 - p1)/|p2 - p1|"
+        normals = "unit gradient of the trilinear TSDF, central differences"
+        params = {"formula": formula, "normals": normals, "step_voxels": AnalyticScorer.step}
+        return {"kind": "analytic", "name": "analytic", "parameters": params}
+    if kind == "random":
+        params = {"distribution": "uniform [0, 1)", "generator": "SeedSequence(seed, 'evaluate.scorer', key)"}
+        return {"kind": "random", "name": "random", "parameters": params}
+    if kind == "cpn":
+        path = (base_dir / rest).resolve()
+        if not path.is_file():
+            raise ManifestError(f"scorer {spec!r}: no checkpoint at {path}")
+        _cpn_module(spec)
+        return {
+            "kind": "cpn",
+            "name": "cpn",
+            "checkpoint": str(path),
+            "sha256": file_sha256(path),
+            "device": device,
+        }
+    cls = _user_class(rest)
+    source = Path(inspect.getfile(cls))
+    identity = {
+        "kind": "module",
+        "name": rest,
+        "module_file": str(source),
+        "module_sha256": file_sha256(source),
+    }
+    make = getattr(cls(), "identity", None)
+    return identity | ({"parameters": make()} if callable(make) else {})
+
+
+@functools.lru_cache(maxsize=4)
+def _checkpoint_scorer(path: str, sha256: str, device: str) -> Scorer:
+    """A checkpoint's scorer, loaded once per worker process, after checking its sha256."""
+    if file_sha256(Path(path)) != sha256:
+        raise ItemError(f"checkpoint {path} changed since the evaluation was started (sha256 differs)")
+    return _cpn_module(f"cpn:{path}").load(path, device=device or None)
+
+
+@functools.lru_cache(maxsize=4)
+def _user_scorer(spec: str) -> Scorer:
+    return _user_class(spec)()
+
+
+def make_scorer(identity: dict[str, Any], rng: np.random.Generator) -> Scorer:
+    """The scorer of an identity (`scorer_identity`); `rng` feeds the random baseline."""
+    kind = identity["kind"]
+    if kind == "analytic":
+        return AnalyticScorer()
+    if kind == "random":
+        return RandomScorer(rng)
+    if kind == "cpn":
+        return _checkpoint_scorer(identity["checkpoint"], identity["sha256"], identity["device"])
+    return _user_scorer(identity["name"])
