@@ -9,8 +9,10 @@ convention of `datagen.tsdf` (voxel (i,j,k) is centred at origin + (i+½, j+½, 
 The steps (`DetectParams` holds every threshold; each step is timed into `Detection.timings`):
 
 1. ``marching_cubes``: the zero-level surface of the observed cubes, every ``step_size`` voxels,
-   normals out of the objects. First contacts p1: its vertices with |tsdf| < ``max_abs_tsdf``
-   (trilinear) whose grasp axis -n lies within ``max_axis_tilt_deg`` of horizontal.
+   with outward normals fitted to the observed voxels around each vertex (`datagen.tsdf.fit_normals`:
+   about 1° off a fused box's faces, where the volume's gradient or the mesh's facets are off by
+   6-20°). First contacts p1: its vertices with |tsdf| < ``max_abs_tsdf`` (trilinear) whose grasp
+   axis -n lies within ``max_axis_tilt_deg`` of horizontal.
 2. ``march``: samples along -n from ``march_min`` to ``march_max`` (``march_steps`` of them). The
    second contact p2 is the first exit crossing: an observed sample inside (tsdf < 0) followed by
    an observed one at or above 0, placed by linear interpolation between the two (the authors stop
@@ -48,9 +50,9 @@ from datagen.approach import approach0, approach_vector
 from datagen.gripper import Gripper, grasp_frame
 from datagen.schemas import load_layout
 from datagen.timing import timed
-from datagen.tsdf import _trilinear, surface_mesh
+from datagen.tsdf import _trilinear, fit_normals, surface_mesh
 
-__all__ = ["DetectParams", "Detection", "Grasp", "Scorer", "detect_grasp", "to_voxel"]
+__all__ = ["DetectParams", "Detection", "Grasp", "Scorer", "detect_grasp", "to_voxel", "tsdf_contact_pairs"]
 
 STEPS = ("marching_cubes", "march", "score", "collision", "cluster")
 # Poses per block of the collision test (bounds its memory: block × points × 3 float32).
@@ -114,13 +116,14 @@ class Grasp:
 @dataclass
 class Detection:
     """What `detect_grasp` found: the chosen `grasp` (None when no pose is free), the candidate
-    counts of each step, the seconds of each step, and the kept poses [M,4,4] with their pair's
-    score [M] (best first), which the grasp was chosen from."""
+    counts of each step, the seconds of each step, and the kept poses [M,4,4] with their
+    openings [M] and their pair's score [M] (best first), which the grasp was chosen from."""
 
     grasp: Grasp | None
     counts: dict[str, int]
     timings: dict[str, float]
     poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
+    openings: np.ndarray = field(default_factory=lambda: np.zeros(0))
     pose_scores: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
 
@@ -139,26 +142,12 @@ def detect_grasp(
     params: DetectParams | dict[str, Any] | None = None,
 ) -> Detection:
     """Detect one grasp on a TSDF volume (see the module docstring for the steps)."""
-    p = params if isinstance(params, DetectParams) else DetectParams(**(params or {}))
-    if p.outside not in ("above", "free", "occupied"):
-        raise ValueError(f"outside must be 'above', 'free' or 'occupied', got {p.outside!r}")
-    tsdf = np.asarray(tsdf, np.float32)
-    weight = np.asarray(weight)
-    if tsdf.ndim != 3 or weight.shape != tsdf.shape:
-        raise ValueError(f"need tsdf and weight [X,Y,Z] of one shape, got {tsdf.shape} and {weight.shape}")
-    origin = np.asarray(origin, np.float64)
+    p, tsdf, weight, origin = _inputs(tsdf, weight, origin, params)
     timings = {step: 0.0 for step in STEPS}
     counts = dict.fromkeys(("vertices", "first_contacts", "pairs", "checked_pairs", "feasible_poses"), 0)
     counts |= {"kept_poses": 0, "clusters": 0, "rounds": 0}
     none = Detection(None, counts, timings)
-
-    with timed(timings, "marching_cubes"):
-        p1, n1 = _first_contacts(tsdf, weight, origin, voxel, p, counts)
-    if not len(p1):
-        return none
-    with timed(timings, "march"):
-        p1, p2 = _second_contacts(tsdf, weight, origin, voxel, p1, n1, p)
-    counts["pairs"] = len(p1)
+    p1, p2 = tsdf_contact_pairs(tsdf, weight, origin, voxel, p, counts=counts, timings=timings)
     if not len(p1):
         return none
     with timed(timings, "score"):
@@ -197,17 +186,62 @@ def detect_grasp(
         p1=p1[pair],
         p2=p2[pair],
     )
-    return Detection(grasp, counts, timings, frames, scores[pose_pair])
+    return Detection(grasp, counts, timings, frames, openings, scores[pose_pair])
+
+
+def _inputs(
+    tsdf: np.ndarray,
+    weight: np.ndarray,
+    origin: Sequence[float],
+    params: DetectParams | dict[str, Any] | None,
+) -> tuple[DetectParams, np.ndarray, np.ndarray, np.ndarray]:
+    p = params if isinstance(params, DetectParams) else DetectParams(**(params or {}))
+    if p.outside not in ("above", "free", "occupied"):
+        raise ValueError(f"outside must be 'above', 'free' or 'occupied', got {p.outside!r}")
+    tsdf = np.asarray(tsdf, np.float32)
+    weight = np.asarray(weight)
+    if tsdf.ndim != 3 or weight.shape != tsdf.shape:
+        raise ValueError(f"need tsdf and weight [X,Y,Z] of one shape, got {tsdf.shape} and {weight.shape}")
+    return p, tsdf, weight, np.asarray(origin, np.float64)
+
+
+def tsdf_contact_pairs(
+    tsdf: np.ndarray,
+    weight: np.ndarray,
+    origin: Sequence[float],
+    voxel: float,
+    params: DetectParams | dict[str, Any] | None = None,
+    *,
+    counts: dict[str, int] | None = None,
+    timings: dict[str, float] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Steps 1 and 2 alone: the contact pairs (p1, p2) [N,3] (world m) of a volume; `counts` and
+    `timings`, when given, receive the candidates and seconds of the two steps."""
+    p, tsdf, weight, origin = _inputs(tsdf, weight, origin, params)
+    counts = {} if counts is None else counts
+    timings = {} if timings is None else timings
+    with timed(timings, "marching_cubes"):
+        p1, n1 = _first_contacts(tsdf, weight, origin, voxel, p, counts)
+    with timed(timings, "march"):
+        p1, p2 = _second_contacts(tsdf, weight, origin, voxel, p1, n1, p)
+    counts["pairs"] = len(p1)
+    return p1, p2
 
 
 def _first_contacts(
     tsdf: np.ndarray, weight: np.ndarray, origin: np.ndarray, voxel: float, p: DetectParams, counts: dict
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Step 1: surface vertices [N,3] and their outward normals [N,3] that may be first contacts."""
+    """Step 1: surface vertices [N,3] and their outward normals [N,3] that may be first contacts.
+
+    The normals are fitted to the observed voxels around each vertex (`datagen.tsdf.fit_normals`),
+    the mesh's own where too few were observed."""
     verts, _, normals = surface_mesh(tsdf, weight, origin, voxel, step_size=p.step_size)
     counts["vertices"] = len(verts)
+    counts["first_contacts"] = 0
     if not len(verts):
         return verts, normals
+    fitted, ok = fit_normals(tsdf, to_voxel(verts, origin, voxel), weight)
+    normals = np.where(ok[:, None], fitted, normals)
     (value,), _, inside = _trilinear([tsdf], verts, origin, voxel)
     level = np.abs(normals[:, 2]) <= np.sin(np.radians(p.max_axis_tilt_deg))
     keep = inside & (np.abs(value) < p.max_abs_tsdf) & level

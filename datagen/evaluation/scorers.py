@@ -6,8 +6,9 @@ in voxel coordinates (voxel centres at integers: (p - origin)/voxel - ½, `detec
 Specs (an evaluation manifest's ``evaluation.scorer``):
 
 - ``analytic``: no network. The paper's antipodal score s = cos α1 · cos α2 (§5.1) with the TSDF's
-  own normals: the gradient of the trilinear volume at each contact (central differences one voxel
-  apart), outward at p1 facing -g and at p2 facing g, g = (p2 - p1)/|p2 - p1|; negative cosines 0.
+  own normals at the contacts (`datagen.tsdf.fit_normals`: a linear fit to the unclipped voxels
+  around each), outward at p1 facing -g and at p2 facing g, g = (p2 - p1)/|p2 - p1|; negative
+  cosines count 0.
 - ``random``: uniform scores in [0, 1) from the attempt's own generator.
 - ``cpn:PATH``: a checkpoint of the trainer, through ``datagen.cpn.load(PATH, device)`` (needs the
   ``train`` extra); PATH relative to the manifest's folder.
@@ -32,34 +33,19 @@ import numpy as np
 from datagen.errors import ItemError, ManifestError
 from datagen.evaluation.detect import Scorer
 from datagen.shards import file_sha256
-from datagen.tsdf import _trilinear
+from datagen.tsdf import fit_normals
 
 __all__ = ["AnalyticScorer", "RandomScorer", "make_scorer", "scorer_identity"]
 
 
-def tsdf_normals(tsdf: np.ndarray, points_voxel: np.ndarray, step: float = 1.0) -> np.ndarray:
-    """Unit gradients [N,3] of the trilinear TSDF at voxel coordinates [N,3] (central differences
-    ``step`` voxels apart): outward normals of the surface there (0 where the gradient vanishes)."""
-    offsets = np.concatenate([np.eye(3), -np.eye(3)]) * step
-    probes = np.asarray(points_voxel, np.float64)[:, None, :] + offsets[None]  # [N,6,3]
-    # voxel coordinates are world coordinates of a volume with origin -½ and unit voxels
-    (values,), _, _ = _trilinear([tsdf], probes.reshape(-1, 3), (-0.5, -0.5, -0.5), 1.0)
-    values = values.reshape(-1, 6)
-    grad = values[:, :3] - values[:, 3:]
-    norm = np.linalg.norm(grad, axis=1, keepdims=True)
-    return np.divide(grad, norm, out=np.zeros_like(grad), where=norm > 0)
-
-
 class AnalyticScorer:
-    """The antipodal score of each pair from the TSDF's gradient normals (module docstring)."""
-
-    step = 1.0
+    """The antipodal score of each pair from the TSDF's normals (module docstring)."""
 
     def score(self, tsdf: np.ndarray, p1_voxel: np.ndarray, p2_voxel: np.ndarray) -> np.ndarray:
         g = np.asarray(p2_voxel, np.float64) - np.asarray(p1_voxel, np.float64)
         g /= np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
-        cos1 = -(tsdf_normals(tsdf, p1_voxel, self.step) * g).sum(axis=1)
-        cos2 = (tsdf_normals(tsdf, p2_voxel, self.step) * g).sum(axis=1)
+        cos1 = -(fit_normals(tsdf, p1_voxel)[0] * g).sum(axis=1)
+        cos2 = (fit_normals(tsdf, p2_voxel)[0] * g).sum(axis=1)
         return np.clip(cos1, 0.0, 1.0) * np.clip(cos2, 0.0, 1.0)
 
 
@@ -116,8 +102,8 @@ def scorer_identity(spec: str, base_dir: Path, device: str = "") -> dict[str, An
     kind, rest = _split(spec)
     if kind == "analytic":
         formula = "max(0, -n1.g) * max(0, n2.g), g = (p2 - p1)/|p2 - p1|"
-        normals = "unit gradient of the trilinear TSDF, central differences"
-        params = {"formula": formula, "normals": normals, "step_voxels": AnalyticScorer.step}
+        normals = "datagen.tsdf.fit_normals: linear least squares over the 4x4x4 voxels, |tsdf| < 0.999"
+        params = {"formula": formula, "normals": normals, "sigma_voxels": 1.0}
         return {"kind": "analytic", "name": "analytic", "parameters": params}
     if kind == "random":
         params = {"distribution": "uniform [0, 1)", "generator": "SeedSequence(seed, 'evaluate.scorer', key)"}
