@@ -266,15 +266,15 @@ def test_report_puts_evaluations_side_by_side(tiny, tmp_path, capsys):
     assert main(["report", str(base / "j1"), str(other)]) == 2  # two evaluations need --out
     assert main(["report", str(base / "j1"), str(other), "--out", str(tmp_path / "rep")]) == 0
     text = (tmp_path / "rep" / "report.md").read_text()
-    assert (
-        "| set | # | analytic AS / CFR | random AS / CFR | paper CPN AS / CFR | paper VGN AS / CFR |" in text
-    )
+    columns = [f"{s} AS / CFR / CFR tray exempt (found)" for s in ("analytic", "random")]
+    columns += [f"paper {m} AS / CFR tray exempt" for m in ("CPN", "VGN")]
+    assert "| set | # | " + " | ".join(columns) + " |" in text
     assert "| prims | 2 |" in text and "| 0.987 / 98.1 |" not in text  # 2 objects is no paper cell
     report = json.loads((tmp_path / "rep" / "report.json").read_text())
     cells = report["evaluations"][0]["cells"]
     assert [(c["set"], c["clutter"], c["scenes"]) for c in cells] == [("prims", 2, 2), ("prims", 3, 2)]
     assert (tmp_path / "rep" / "report.png").stat().st_size > 10_000
-    assert "analytic AS / CFR" in capsys.readouterr().out
+    assert "analytic AS / CFR / CFR tray exempt" in capsys.readouterr().out
 
 
 def test_wilson_and_bootstrap_intervals():

@@ -166,14 +166,15 @@ def markdown(summaries: list[dict[str, Any]]) -> str:
     )
     by_key = [{(c["set"], c["clutter"]): c for c in s["cells"]} for s in summaries]
     paper = any(k[2] for k in keys)
-    head = ["set", "#"] + [f"{label} AS / CFR" for label in labels]
-    head += [f"paper {m} AS / CFR" for m in PAPER_METHODS] if paper else []
+    head = ["set", "#"] + [f"{label} AS / CFR / CFR tray exempt (found)" for label in labels]
+    head += [f"paper {m} AS / CFR tray exempt" for m in PAPER_METHODS] if paper else []
     lines = [
         "## AS / CFR (Table 1 layout)",
         "",
         "AS: mean antipodal score of the found grasps at the true surfaces; CFR: % of found grasps "
-        "touching no object, tray or ground. Paper rows: Cai et al., CoRL 2022, Table 1 (their "
-        "CFR exempts the tray).",
+        "touching no object, tray or ground; tray exempt: touching no object (the authors' rule, "
+        "comparable to the paper's CFR); found: scenes with a grasp / scenes. Paper rows: Cai et "
+        "al., CoRL 2022, Table 1.",
         "",
         "| " + " | ".join(head) + " |",
         "|" + "---|" * len(head),
@@ -182,9 +183,11 @@ def markdown(summaries: list[dict[str, Any]]) -> str:
         row = [name, str(level)]
         for cells in by_key:
             c = cells.get((name, level))
-            row.append(
-                "–" if c is None else f"{_fmt(c['as_mean']['value'], 3)} / {_fmt(c['cfr']['value'], 1, 100)}"
-            )
+            if c is None:
+                row.append("–")
+                continue
+            rates = f"{_fmt(c['cfr']['value'], 1, 100)} / {_fmt(c['cfr_tray_exempt']['value'], 1, 100)}"
+            row.append(f"{_fmt(c['as_mean']['value'], 3)} / {rates} ({c['found']['count']}/{c['scenes']})")
         if paper:
             for method in PAPER_METHODS:
                 ref = PAPER_TABLE1.get(paper_set or "", {}).get(level, {}).get(method)
