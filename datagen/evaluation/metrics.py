@@ -27,7 +27,7 @@ import trimesh
 from datagen.approach import collides_fcl
 from datagen.evaluation.detect import section_defaults
 from datagen.gripper import Gripper
-from datagen.scene_labels import ground_mesh, scene_mesh
+from datagen.scene_labels import ground_mesh
 from datagen.tray import tray_mesh
 
 __all__ = ["MetricParams", "TrueScene"]
@@ -55,10 +55,10 @@ class TrueScene:
     """The ground truth of a scene: object meshes [K] (object frame) at poses [K,4,4] object → world."""
 
     def __init__(self, meshes: list[trimesh.Trimesh], poses: np.ndarray):
-        self.objects = scene_mesh(meshes, poses, []) if len(meshes) else None
+        self.posed = [mesh.copy().apply_transform(pose) for mesh, pose in zip(meshes, poses, strict=True)]
+        self.bounds = np.array([m.bounds for m in self.posed]).reshape(-1, 2, 3)  # world boxes
         self._rays = o3d.t.geometry.RaycastingScene()
-        for mesh, pose in zip(meshes, poses, strict=True):
-            posed = mesh.copy().apply_transform(pose)
+        for posed in self.posed:
             self._rays.add_triangles(
                 o3d.core.Tensor(np.asarray(posed.vertices, np.float32)),
                 o3d.core.Tensor(np.asarray(posed.faces, np.uint32)),
@@ -98,11 +98,16 @@ class TrueScene:
         """Whether the gripper at grasp frame `pose` [4,4] and `opening` (m) touches the objects,
         the tray, the ground."""
         frames, openings = pose[None], np.array([opening])
+        # only the objects whose bounding box meets the gripper's: the others cannot touch it
+        corners = [
+            trimesh.transform_points(m.vertices, pose @ p) for m, p in gripper.collision_meshes(opening)
+        ]
+        lo, hi = np.concatenate(corners).min(axis=0), np.concatenate(corners).max(axis=0)
+        near = np.all((self.bounds[:, 0] <= hi) & (self.bounds[:, 1] >= lo), axis=1)
         out = {"objects": False}
-        if self.objects is not None:
-            out["objects"] = bool(
-                collides_fcl(gripper, self.objects.vertices, self.objects.faces, frames, openings)[0]
-            )
+        if near.any():
+            objects = trimesh.util.concatenate([m for m, ok in zip(self.posed, near, strict=True) if ok])
+            out["objects"] = bool(collides_fcl(gripper, objects.vertices, objects.faces, frames, openings)[0])
         for name, mesh in _fixtures().items():
             out[name] = bool(collides_fcl(gripper, mesh.vertices, mesh.faces, frames, openings)[0])
         return out
