@@ -30,7 +30,7 @@ limit = 24
 """
 
 
-def run_benchmark(clutter: tuple[int, ...] = (5, 10, 20), repeat: int = 3) -> dict[str, Any]:
+def run_benchmark(clutter: tuple[int, ...] = (5, 10, 15, 20), repeat: int = 3) -> dict[str, Any]:
     """Per scene: its objects, candidate counts, step seconds (best of `repeat`), raw marching cubes."""
     from skimage.measure import marching_cubes
 
