@@ -233,6 +233,21 @@ def test_scorer_outside_0_1_is_refused(box_scene):
         )
 
 
+def test_a_scorer_taking_observed_gets_the_observed_mask(box_scene):
+    scene, p = box_scene
+    seen = []
+
+    class Masked:
+        def score(self, tsdf, p1_voxel, p2_voxel, observed):
+            seen.append(observed)
+            return np.full(len(p1_voxel), 0.5)
+
+    weight = scene["weight"][0]
+    detection = detect_grasp(scene["tsdf"][0], weight, p["volume_origin"], p["voxel_size"], Masked(), GRIPPER)
+    assert len(seen) == 1 and np.array_equal(seen[0], weight > 0)
+    assert detection.grasp is None or detection.grasp.score == 0.5
+
+
 def test_detect_and_metric_parameters_are_the_manifest_layout():
     fields = load_layout("eval-manifest", 1)["fields"]
     assert set(DetectParams.__dataclass_fields__) == set(fields["detect"]["fields"])

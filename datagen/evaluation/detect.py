@@ -40,6 +40,7 @@ The steps (`DetectParams` holds every threshold; each step is timed into `Detect
 from __future__ import annotations
 
 import functools
+import inspect
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -63,7 +64,8 @@ _COARSE_STRIDE = 8
 
 class Scorer(Protocol):
     """Grasp quality of contact pairs: ``score(tsdf [X,Y,Z], p1_voxel [N,3], p2_voxel [N,3]) -> [N]``
-    in [0, 1], contacts in voxel coordinates (voxel centres at integers, see `to_voxel`)."""
+    in [0, 1], contacts in voxel coordinates (voxel centres at integers, see `to_voxel`). A
+    ``score`` that also takes ``observed`` gets the observed mask [X,Y,Z] bool (weight > 0)."""
 
     def score(self, tsdf: np.ndarray, p1_voxel: np.ndarray, p2_voxel: np.ndarray) -> np.ndarray: ...
 
@@ -151,7 +153,7 @@ def detect_grasp(
     if not len(p1):
         return none
     with timed(timings, "score"):
-        scores = _scores(scorer, tsdf, to_voxel(p1, origin, voxel), to_voxel(p2, origin, voxel))
+        scores = _scores(scorer, tsdf, weight, to_voxel(p1, origin, voxel), to_voxel(p2, origin, voxel))
         order = np.lexsort((np.arange(len(scores)), -scores))  # best first, ties in surface order
         first = int((scores >= p.keep_ratio * scores.max()).sum())
         size = min(first, p.max_pairs) if p.max_pairs > 0 else first
@@ -274,9 +276,13 @@ def _second_contacts(
     return p1[rows], p1[rows] - d[:, None] * n1[rows]
 
 
-def _scores(scorer: Scorer, tsdf: np.ndarray, p1_voxel: np.ndarray, p2_voxel: np.ndarray) -> np.ndarray:
-    """Step 3: the scorer's qualities [N], checked to be N finite values in [0, 1]."""
-    scores = np.asarray(scorer.score(tsdf, p1_voxel, p2_voxel), np.float64).reshape(-1)
+def _scores(
+    scorer: Scorer, tsdf: np.ndarray, weight: np.ndarray, p1_voxel: np.ndarray, p2_voxel: np.ndarray
+) -> np.ndarray:
+    """Step 3: the scorer's qualities [N], checked to be N finite values in [0, 1]; a scorer
+    whose `score` takes `observed` gets the observed mask (weight > 0) too."""
+    extra = {"observed": weight > 0} if "observed" in inspect.signature(scorer.score).parameters else {}
+    scores = np.asarray(scorer.score(tsdf, p1_voxel, p2_voxel, **extra), np.float64).reshape(-1)
     if scores.shape != (len(p1_voxel),) or not np.isfinite(scores).all():
         raise ValueError(f"scorer {type(scorer).__name__} must return {len(p1_voxel)} finite scores")
     if scores.min() < -1e-6 or scores.max() > 1 + 1e-6:

@@ -1,7 +1,9 @@
 """Scorers of contact pairs for `detect_grasp`: one interface, four kinds named by a spec string.
 
 A scorer has ``score(tsdf [X,Y,Z], p1_voxel [N,3], p2_voxel [N,3]) -> [N]`` in [0, 1], the contacts
-in voxel coordinates (voxel centres at integers: (p - origin)/voxel - ½, `detect.to_voxel`).
+in voxel coordinates (voxel centres at integers: (p - origin)/voxel - ½, `detect.to_voxel`). A
+``score`` that also takes an ``observed`` argument gets the volume's observed mask [X,Y,Z] bool
+(weight > 0) there.
 
 Specs (an evaluation manifest's ``evaluation.scorer``):
 
@@ -24,6 +26,7 @@ from __future__ import annotations
 
 import functools
 import importlib
+import importlib.util
 import inspect
 from pathlib import Path
 from typing import Any
@@ -75,6 +78,9 @@ def _split(spec: str) -> tuple[str, str]:
 def _cpn_module(spec: str) -> Any:
     try:
         from datagen import cpn
+
+        if importlib.util.find_spec("torch") is None:
+            raise ImportError("No module named 'torch'")
     except ImportError as exc:
         raise ManifestError(
             f"scorer {spec!r} needs the trainer's inference API (datagen.cpn) and torch: "
