@@ -221,9 +221,8 @@ def surface_mesh(
     Only cubes whose 8 corner voxels were observed (weight > 0; ``weight`` None: all) are meshed,
     so the jump from observed inside (-1) to unobserved (+1) makes no surface. ``step_size``
     voxels per marching-cubes cell. The normals are the mesh's own (angle-weighted normals of the
-    faces around each vertex), not the volume's gradient, which the never-observed core of an
-    object bends wherever it comes within a voxel or two of the surface. Empty arrays when the
-    volume has no zero crossing.
+    faces around each vertex): they follow the facets, a few degrees off a flat face; `fit_normals`
+    gives precise ones. Empty arrays when the volume has no zero crossing.
     """
     from skimage.measure import marching_cubes
 
