@@ -21,7 +21,7 @@ from matplotlib.figure import Figure
 from datagen.errors import DatagenError
 from datagen.evaluation.manifest import is_evaluation
 from datagen.record import Record
-from datagen.shards import ShardReader
+from datagen.stats import iter_attrs
 
 __all__ = ["PAPER_TABLE1", "evaluation_summary", "wilson_interval", "bootstrap_interval", "write_report"]
 
@@ -74,14 +74,6 @@ def bootstrap_interval(
     return float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
 
 
-def _attempts(record: Record) -> list[dict[str, Any]]:
-    out = []
-    for entry in sorted(record.stage_shards("evaluate"), key=lambda s: s["index"]):
-        with ShardReader(record.directory / entry["path"], "datagen.evaluation", 1) as shard:
-            out += [shard.item_attrs(key) for key in shard.keys()]  # noqa: SIM118 (a reader, not a dict)
-    return out
-
-
 def _paper_set(record: Record, name: str) -> str | None:
     """The paper's set matching object set `name`: by its built-in kind, or a set named kit."""
     spec = next((s for s in record.manifest["objects"]["sets"] if s["name"] == name), {})
@@ -100,7 +92,7 @@ def evaluation_summary(directory: Path) -> dict[str, Any]:
     if not is_evaluation(record.manifest):
         raise DatagenError(f"{record.path}: not an evaluation (made by `datagen evaluate`)")
     p = record.manifest["evaluate"]
-    attempts = _attempts(record)
+    attempts = [attrs for _, attrs in iter_attrs(record, "evaluate")]
     cells = []
     for name in p["sets"]:
         for level in p["clutter"]:
