@@ -25,15 +25,18 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
+import trimesh
 
 __all__ = [
     "SNAPSHOT_FRAMES",
     "VOLUME_ORIGIN",
     "VOLUME_SHAPE",
     "VOXEL_SIZE",
+    "fit_normals",
     "fuse_snapshots",
     "observed_surface",
     "sample_volume",
+    "surface_mesh",
     "voxel_centers",
 ]
 
@@ -202,3 +205,94 @@ def observed_surface(
     samples, corners, inside = _trilinear([tsdf, weight], points, origin, voxel)
     seen = np.all(corners[1] > 0, axis=1)
     return inside & seen & (np.abs(samples[0]) <= thresh)
+
+
+def surface_mesh(
+    tsdf: np.ndarray,
+    weight: np.ndarray | None,
+    origin: Sequence[float] = VOLUME_ORIGIN,
+    voxel: float = VOXEL_SIZE,
+    *,
+    step_size: int = 1,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Zero-level surface of one volume [X,Y,Z] by marching cubes (scikit-image): (vertices [V,3]
+    world m, faces [F,3], unit normals [V,3] pointing out of the objects, towards positive tsdf).
+
+    Only cubes whose 8 corner voxels were observed (weight > 0; ``weight`` None: all) are meshed,
+    so the jump from observed inside (-1) to unobserved (+1) makes no surface. ``step_size``
+    voxels per marching-cubes cell. The normals are the mesh's own (angle-weighted normals of the
+    faces around each vertex): they follow the facets, a few degrees off a flat face; `fit_normals`
+    gives precise ones. Empty arrays when the volume has no zero crossing.
+    """
+    from skimage.measure import marching_cubes
+
+    vol = np.asarray(tsdf, np.float32)
+    observed = np.ones(vol.shape, bool) if weight is None else np.asarray(weight) > 0
+    empty = (np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros((0, 3)))
+    if vol.ndim != 3 or min(vol.shape) < 2 or not observed.any():
+        return empty
+    if not float(vol[observed].min()) < 0.0 < float(vol[observed].max()):
+        return empty
+    try:
+        verts, faces, _, _ = marching_cubes(vol, level=0.0, step_size=step_size)
+    except (ValueError, RuntimeError):  # no crossing
+        return empty
+    # keep the faces of cubes whose 8 corners are observed: a face lies inside its cube, so the
+    # floor of its centroid (in units of the step) names the cube's lower corner
+    s = max(int(step_size), 1)
+    lower = np.floor(verts[faces].mean(axis=1) / s).astype(np.int64) * s
+    keep = np.ones(len(faces), bool)
+    hi = np.array(vol.shape) - 1
+    for corner in np.array(np.meshgrid([0, 1], [0, 1], [0, 1], indexing="ij")).reshape(3, -1).T:
+        idx = np.minimum(lower + s * corner, hi)
+        keep &= observed[idx[:, 0], idx[:, 1], idx[:, 2]]
+    faces = faces[keep]
+    if not len(faces):
+        return empty
+    used, faces = np.unique(faces, return_inverse=True)
+    verts = np.asarray(origin, np.float64) + (verts[used] + 0.5) * voxel
+    faces = faces.reshape(-1, 3).astype(np.int64)
+    # scikit-image winds the faces counter-clockwise seen from the positive side: outward normals
+    normals = np.asarray(trimesh.Trimesh(verts, faces, process=False).vertex_normals, np.float64)
+    return verts, faces, normals
+
+
+def fit_normals(
+    tsdf: np.ndarray,
+    points_voxel: np.ndarray,
+    weight: np.ndarray | None = None,
+    *,
+    radius: int = 2,
+    sigma: float = 1.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Outward unit normals [N,3] of a volume [X,Y,Z] at points [N,3] in voxel coordinates (voxel
+    centres at integers): the gradient of a linear function a + g·(x - p) fitted by weighted least
+    squares to the voxels of the (2·radius)³ block around each point, Gaussian weights (``sigma``
+    voxels), and a mask [N] of the points with enough voxels (at least 8) for the fit.
+
+    Only voxels that carry a distance count: observed (``weight`` > 0, when given) and not
+    clipped (|tsdf| < 0.999), so the never-observed core of an object (+1 right behind its
+    surface band) and the clipped free space do not bend the normal, as they bend a central
+    difference or a marching-cubes facet (median errors of 6°, up to 20°, on a fused box's faces,
+    against about 1° here).
+    """
+    points_voxel = np.asarray(points_voxel, np.float64).reshape(-1, 3)
+    shape = np.asarray(tsdf.shape)
+    steps = np.arange(-radius + 1, radius + 1)
+    offsets = np.stack(np.meshgrid(steps, steps, steps, indexing="ij"), axis=-1).reshape(-1, 3)
+    index = np.floor(points_voxel).astype(np.int64)[:, None, :] + offsets[None]  # [N,M,3]
+    inside = np.all((index >= 0) & (index < shape), axis=-1)
+    index = np.clip(index, 0, shape - 1)
+    values = np.asarray(tsdf)[index[..., 0], index[..., 1], index[..., 2]].astype(np.float64)
+    valid = inside & (np.abs(values) < 0.999)
+    if weight is not None:
+        valid &= np.asarray(weight)[index[..., 0], index[..., 1], index[..., 2]] > 0
+    delta = index - points_voxel[:, None, :]
+    w = valid * np.exp(-(delta**2).sum(axis=-1) / (2.0 * sigma * sigma))
+    design = np.concatenate([np.ones(delta.shape[:2] + (1,)), delta], axis=-1)  # [N,M,4]
+    normal_matrix = np.einsum("nm,nmi,nmj->nij", w, design, design) + 1e-9 * np.eye(4)
+    rhs = np.einsum("nm,nmi,nm->ni", w, design, values)
+    gradient = np.linalg.solve(normal_matrix, rhs[..., None])[:, 1:, 0]
+    length = np.linalg.norm(gradient, axis=1, keepdims=True)
+    ok = (valid.sum(axis=1) >= 8) & (length[:, 0] > 1e-9)
+    return np.divide(gradient, length, out=np.zeros_like(gradient), where=ok[:, None]), ok
