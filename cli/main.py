@@ -67,6 +67,7 @@ def _add_run_options(p: argparse.ArgumentParser) -> None:
 
 def _run(manifest: dict, args: argparse.Namespace, base: Record | None = None) -> int:
     from datagen.runner import run
+    from datagen.summary import run_summary
 
     record = run(
         manifest,
@@ -82,6 +83,7 @@ def _run(manifest: dict, args: argparse.Namespace, base: Record | None = None) -
         base=base,
         progress=not args.no_progress,
     )
+    print(run_summary(record), flush=True)
     if record.failed:
         print(f"{len(record.failed)} item(s) failed (see {record.path}):", file=sys.stderr)
         for f in record.failed[:20]:

@@ -50,6 +50,7 @@ from datagen.errors import (
 from datagen.lock import check_unlocked, dataset_lock
 from datagen.manifest import canonical_json, manifest_hash
 from datagen.plan import assign, input_digest, own_digest, read_digest, shard_digest, source_changes
+from datagen.progress import StageProgress, shard_reporter
 from datagen.record import RECORD_NAME, RECORD_VERSION, Record
 from datagen.schemas import validate_shard
 from datagen.seeding import item_rng
@@ -75,6 +76,11 @@ class ShardTask:
     manifest: dict[str, Any]
     locations: dict[str, dict[str, str]]
     input_hashes: dict[str, dict[str, str]]
+    progress: bool = False  # report items done to the coordinator's bar (`datagen.progress`)
+
+
+# Items done show as a decimal while a shard reports fractions of its current item.
+BAR_FORMAT = "{l_bar}{bar}| {n:g}/{total_fmt} [{elapsed}<{remaining}, {rate_fmt}{postfix}]"
 
 
 def shard_path(stage: Stage, index: int) -> str:
@@ -100,14 +106,19 @@ def run_shard(task: ShardTask) -> dict[str, Any]:
     items: dict[str, Item] = {}
     failed = []
     skipped: dict[str, str] = {}
+    report = shard_reporter(directory, stage.name, task.index) if task.progress else None
     try:
-        for work, reads in zip(task.items, task.reads, strict=True):
+        for done, (work, reads) in enumerate(zip(task.items, task.reads, strict=True)):
+            watched = (
+                {"progress": lambda f, done=done: report(done + min(max(f, 0.0), 1.0))} if report else {}
+            )
             ctx = ItemContext(
                 params=params,
                 manifest=manifest,
                 rng=item_rng(seed, stage.name, work.key),
                 inputs=inputs,
                 reads=reads,
+                **watched,
             )
             try:
                 items[work.key] = stage.process(work, ctx)
@@ -118,6 +129,8 @@ def run_shard(task: ShardTask) -> dict[str, Any]:
             except Exception as exc:  # a bug or a library failure: keep the run going, keep the evidence
                 reason = f"{type(exc).__name__}: {exc} [{traceback.format_exc(limit=-3).strip()}]"
                 failed.append({"stage": stage.name, "key": work.key, "shard": task.index, "reason": reason})
+            if report:
+                report(done + 1)
     finally:
         inputs.close()
     rel = shard_path(stage, task.index)
@@ -678,6 +691,7 @@ def _run_stage(
                 manifest=manifest,
                 locations={dep: {k: locations[dep][k] for k in keys} for dep, keys in needed.items()},
                 input_hashes={dep: {k: hashes[dep][k] for k in keys} for dep, keys in needed.items()},
+                progress=progress,
             )
         )
     n_shards = sum(1 for g in groups if g)
@@ -685,8 +699,15 @@ def _run_stage(
     started = time.perf_counter()
     n_ok = n_failed = n_skipped = 0
     bar = tqdm(
-        total=len(items), initial=skipped, desc=stage.name, unit="item", disable=not progress, leave=True
+        total=len(items),
+        initial=skipped,
+        desc=stage.name,
+        unit="item",
+        disable=not progress,
+        leave=True,
+        bar_format=BAR_FORMAT,
     )
+    board = StageProgress(bar, record.directory, stage.name) if progress and tasks else None
     try:
         if tasks:
             results = joblib.Parallel(n_jobs=jobs, return_as="generator_unordered")(
@@ -706,9 +727,16 @@ def _run_stage(
                 n_ok += len(result["entry"]["items"])
                 n_failed += len(result["failed"])
                 n_skipped += len(result["entry"].get("skipped", {}))
-                bar.update(len(groups[result["entry"]["index"]]))
+                n_done = len(groups[result["entry"]["index"]])
+                if board:
+                    board.shard_done(stage.name, result["entry"]["index"], n_done)
+                else:
+                    bar.update(n_done)
     finally:
-        bar.close()
+        if board:
+            board.close()
+        else:
+            bar.close()
     seconds = time.perf_counter() - started
     rate = (n_ok + n_failed + n_skipped) / seconds if seconds > 0 and tasks else 0.0
     total_failed = len(record.stage_failed(stage.name))

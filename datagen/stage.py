@@ -66,7 +66,8 @@ class ItemContext:
     """What `Stage.process` gets besides the item: parameters, its generator, its inputs.
 
     `reads[stage]`: the input keys the item reads (`Stage.reads`), e.g. a scene's drawn objects in
-    draw order.
+    draw order. `progress(fraction)`: a long item may report the fraction of it done so far (in
+    [0, 1]) for the run's progress bar; it never changes what the item produces.
     """
 
     params: dict[str, Any]
@@ -74,6 +75,7 @@ class ItemContext:
     rng: np.random.Generator
     inputs: Inputs
     reads: dict[str, list[str]] = field(default_factory=dict)
+    progress: Callable[[float], None] = field(default=lambda fraction: None, repr=False)
 
 
 @dataclass(frozen=True)

@@ -14,8 +14,11 @@ from datagen.runner import plan_stages
 from datagen.stages import get_stage
 from datagen.verify import check_shard, repair_command
 
+MAX_LISTED = 20  # failed or skipped items listed by name; `datagen ls` lists every one
+
 
 def dataset_status(directory: Path) -> str:
+    """Per stage: complete or not, shards and items; damaged shards; failed and skipped items with reasons."""
     record = Record.load(directory)
     stages = [get_stage(s) for s in record.manifest["dataset"]["stages"]]
     lines = [f"dataset {record.manifest['dataset']['name']} at {record.directory}"]
@@ -47,4 +50,19 @@ def dataset_status(directory: Path) -> str:
     lines += [f"  {p}" for p in problems]
     if problems:
         lines.append(f"  to redo them: {repair_command(record.directory)}")
+    failed = [(f["stage"], f["key"], f["reason"]) for f in record.failed]
+    skipped = [
+        (entry["stage"], key, reason)
+        for entry in record.shards
+        for key, reason in sorted(entry.get("skipped", {}).items())
+    ]
+    for name, rows in (("failed", failed), ("skipped", skipped)):
+        if rows:
+            lines.append(f"{name} items ({len(rows)}):")
+            lines += [f"  {stage} {key}: {reason}" for stage, key, reason in rows[:MAX_LISTED]]
+            if len(rows) > MAX_LISTED:
+                more = len(rows) - MAX_LISTED
+                lines.append(f"  ... and {more} more: `datagen ls {record.directory} STAGE` lists them all")
+    if failed:
+        lines.append("fix what the reasons name and rerun with --retry-failed to redo those shards")
     return "\n".join(lines)

@@ -138,7 +138,8 @@ def process(work: WorkItem, ctx: ItemContext) -> Item:
     n_pos, n_neg = int((pattern == POSITIVE).sum()), int((pattern != POSITIVE).sum())
     if n_pos < p["min_positives"] or n_neg < p["min_negatives"]:
         raise SkippedItem(
-            f"{n_pos} positives, {n_neg} negatives (need {p['min_positives']} and {p['min_negatives']})"
+            f"too few visible pairs: {n_pos} positives, {n_neg} negatives "
+            f"(need {p['min_positives']} and {p['min_negatives']})"
         )
     p1, p2 = np.concatenate(chosen_p1), np.concatenate(chosen_p2)
     origin = np.asarray(attrs["volume_origin"], dtype=np.float64)

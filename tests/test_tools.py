@@ -18,6 +18,8 @@ from datagen.preview import readable_pairs
 from datagen.record import Record
 from datagen.show import export_scene, read_item, scene_pairs, show
 from datagen.stats import iter_items
+from datagen.status import dataset_status
+from datagen.summary import stage_counts
 
 
 def test_ls_lists_every_key_of_the_record(quickstart, capsys):
@@ -139,3 +141,73 @@ def test_importing_the_simulation_prints_no_pybullet_banner():
         [sys.executable, "-c", "import datagen.scene_sim, datagen.cameras"], capture_output=True, text=True
     )
     assert done.returncode == 0 and "pybullet build time" not in done.stdout + done.stderr
+
+
+FOLDER = """
+[dataset]
+name = "folder"
+seed = 5
+stages = ["objects", "analyze"]
+
+[objects]
+shard_size = 2
+max_edge = 0.008
+
+[[objects.sets]]
+name = "m"
+folder = "meshes"
+
+[analyze]
+shard_size = 2
+num_approaches = 8
+"""
+
+
+def _folder_dataset(tmp_path):
+    meshes = tmp_path / "meshes"
+    meshes.mkdir()
+    trimesh.creation.box((0.03, 0.04, 0.05)).export(meshes / "a_box.stl")
+    (meshes / "b_broken.obj").write_text("v 0 0 0\nv 1 0 0\nf 1 2 3\n")  # a face index out of range
+    trimesh.creation.icosphere(subdivisions=2, radius=0.02).export(meshes / "c_ball.stl")
+    manifest = tmp_path / "m.toml"
+    manifest.write_text(FOLDER)
+    return manifest
+
+
+def test_end_of_run_summary_and_status_agree_with_the_record(tmp_path, capsys):
+    manifest, out = _folder_dataset(tmp_path), tmp_path / "d"
+    assert main(["run", str(manifest), "--out", str(out), "--no-progress"]) == 1  # an item failed
+    printed = capsys.readouterr().out
+    record = Record.load(out)
+    counts = stage_counts(record)
+    for stage in ("objects", "analyze"):
+        c = counts[stage]
+        assert c.ok == sum(len(e["items"]) for e in record.stage_shards(stage))
+        assert c.failed == len(record.stage_failed(stage))
+        assert c.skipped == sum(len(e.get("skipped", {})) for e in record.stage_shards(stage))
+        line = f"{c.ok} ok, {c.failed} failed, {c.skipped} skipped"
+        assert any(row.split()[0] == stage and line in row for row in printed.splitlines())
+    # the broken mesh fails once, and its analysis is skipped because of it, not failed again
+    assert (counts["objects"].ok, counts["objects"].failed) == (2, 1)
+    assert (counts["analyze"].ok, counts["analyze"].failed, counts["analyze"].skip_reasons) == (
+        2,
+        0,
+        {"input failed": 1},
+    )
+    assert f"{len(record.shards)} shards" in printed and f"datagen status {out}" in printed
+    status = dataset_status(out)
+    (failure,) = record.failed
+    assert f"objects {failure['key']}: {failure['reason']}" in status
+    skipped_reason = next(r for e in record.stage_shards("analyze") for r in e.get("skipped", {}).values())
+    assert f"analyze m.b_broken: {skipped_reason}" in status and "--retry-failed" in status
+
+
+def test_progress_bars_count_every_item_across_workers(tmp_path, capsys):
+    manifest, out = _folder_dataset(tmp_path), tmp_path / "d"
+    main(["run", str(manifest), "--out", str(out), "--jobs", "2"])
+    bars = capsys.readouterr().err.replace("\r", "\n").splitlines()
+    planned = {"objects": 3, "analyze": 3}
+    for stage, n in planned.items():
+        final = [b for b in bars if b.startswith(f"{stage}:") and "%|" in b][-1]
+        assert f"| {n}/{n} [" in final and "100%" in final
+    assert not (out / ".progress").exists()  # the workers' progress files are gone
