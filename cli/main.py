@@ -68,6 +68,7 @@ def _add_run_options(p: argparse.ArgumentParser, *, stages: bool = True) -> None
 
 def _run(manifest: dict, args: argparse.Namespace, base: Record | None = None) -> int:
     from datagen.runner import run
+    from datagen.summary import run_summary
 
     record = run(
         manifest,
@@ -83,6 +84,7 @@ def _run(manifest: dict, args: argparse.Namespace, base: Record | None = None) -
         base=base,
         progress=not args.no_progress,
     )
+    print(run_summary(record), flush=True)
     return _report_failed(record)
 
 
