@@ -2,28 +2,48 @@
 
 from __future__ import annotations
 
+import hashlib
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from datagen.errors import ManifestError
+from datagen.manifest import canonical_json
 from datagen.record import Record
 from datagen.shards import ShardReader
 
-SAMPLES = ("datagen.samples", 1)
+SAMPLES = ("datagen.samples", 2)
 
 
 def sample_index(directory: Path, split: str | None = None) -> list[tuple[Path, str]]:
-    """(shard path, sample key) of every sample of the dataset (or of one split), in record order."""
+    """(shard path, sample key) of every sample of the dataset (or of one split), in record order.
+
+    Raises ManifestError for a split the record does not list, naming the ones it does.
+    """
     record = Record.load(directory)
-    scenes = set(record.extra["splits"][split]) if split else None
+    splits = record.extra.get("splits", {})
+    if split is not None and split not in splits:
+        raise ManifestError(
+            f"{record.path}: no split {split!r} in this dataset (its splits: {', '.join(splits) or 'none'})"
+        )
+    scenes = set(splits[split]) if split else None
     out = []
     for entry in sorted(record.stage_shards("mine"), key=lambda e: e["index"]):
         for key in entry["items"]:
             if scenes is None or key.rsplit(".s", 1)[0] in scenes:
                 out.append((record.directory / entry["path"], key))
     return out
+
+
+def samples_hash(directory: Path) -> str:
+    """sha256 identifying a dataset's training data: its manifest hash, splits and every samples
+    shard's content hash (the record's), so a regenerated identical dataset gets the same hash."""
+    record = Record.load(directory)
+    shards = sorted((e["path"], e["content_hash"]) for e in record.stage_shards("mine"))
+    data = {"manifest": record.manifest_hash, "splits": record.extra.get("splits"), "samples": shards}
+    return hashlib.sha256(canonical_json(data).encode()).hexdigest()
 
 
 def iter_samples(directory: Path, split: str | None = None) -> Iterator[tuple[str, dict[str, Any]]]:
@@ -45,13 +65,14 @@ def iter_samples(directory: Path, split: str | None = None) -> Iterator[tuple[st
 def balanced_pairs(
     label: np.ndarray, num_pairs: int, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(index [num_pairs], mask [num_pairs] bool): up to num_pairs/2 positives, negatives for the rest.
+    """(index [num_pairs], mask [num_pairs] bool): half positives, half negatives, where one class
+    is short the other fills its place.
 
     Drawn without replacement; where a sample has too few pairs the tail is padded with index 0
     and mask False, so batches keep a fixed size and the loss ignores the padding.
     """
     positives, negatives = np.flatnonzero(label), np.flatnonzero(~label)
-    n_pos = min(num_pairs // 2, len(positives))
+    n_pos = min(max(num_pairs // 2, num_pairs - len(negatives)), len(positives))
     n_neg = min(num_pairs - n_pos, len(negatives))
     chosen = np.concatenate(
         [rng.choice(positives, n_pos, replace=False), rng.choice(negatives, n_neg, replace=False)]
@@ -63,13 +84,19 @@ def balanced_pairs(
     return index, mask
 
 
+def observed_mask(sample: dict[str, Any]) -> np.ndarray:
+    """The sample's observed voxels [X,Y,Z] bool, unpacked from its `observed` bits."""
+    return np.unpackbits(sample["observed"], axis=-1, count=sample["tsdf"].shape[-1]).view(bool)
+
+
 def training_item(sample: dict[str, Any], num_pairs: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
     """A fixed-size training item: volume [1,X,Y,Z] (float16 as stored: convert on the device, where
-    it is free, not here, where it would cost more than the read), contacts (voxel coordinates),
-    label, pattern, mask."""
+    it is free, not here, where it would cost more than the read), its observed mask [1,X,Y,Z]
+    bool, contacts (voxel coordinates), label, pattern, mask."""
     index, mask = balanced_pairs(sample["label"], num_pairs, rng)
     return {
         "tsdf": sample["tsdf"][None],
+        "observed": observed_mask(sample)[None],
         "p1_voxel": sample["p1_voxel"][index],
         "p2_voxel": sample["p2_voxel"][index],
         "label": sample["label"][index] & mask,

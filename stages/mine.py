@@ -17,17 +17,19 @@ from datagen.errors import SkippedItem
 from datagen.gripper import load_gripper
 from datagen.scene_labels import VALID
 from datagen.shards import Item
-from datagen.splits import scene_split
+from datagen.splits import SPLITS, assign_splits
 from datagen.stage import ItemContext, Stage, WorkItem
 
 POSITIVE, PHYSICS_NEGATIVE, SCENE_NEGATIVE, REMATCHED_NEGATIVE = 0, 1, 2, 3
 
 
 def plan(manifest: dict[str, Any], upstream: dict[str, list[str]]) -> list[WorkItem]:
-    """Item '<scene id>.s<k>' for snapshot k of every scene."""
+    """Item '<scene id>.s<k>' for snapshot k of every scene, with the scene's split (of all planned scenes)."""
     snapshots = len(manifest["scenes"]["snapshot_frames"])
+    assigned = assign_splits(upstream["scenes"], manifest["mine"]["split"], manifest["dataset"]["seed"])
+    split_of = {scene: name for name, scenes in assigned.items() for scene in scenes}
     return [
-        WorkItem(key=f"{scene}.s{k}", payload={"scene": scene, "snapshot": k})
+        WorkItem(key=f"{scene}.s{k}", payload={"scene": scene, "snapshot": k, "split": split_of[scene]})
         for scene in upstream["scenes"]
         for k in range(snapshots)
     ]
@@ -35,11 +37,10 @@ def plan(manifest: dict[str, Any], upstream: dict[str, list[str]]) -> list[WorkI
 
 def splits(manifest: dict[str, Any], items: list[WorkItem]) -> dict[str, Any]:
     """The record's `splits`: scene ids per split."""
-    p = manifest["mine"]
-    out: dict[str, list[str]] = {"train": [], "val": [], "test": []}
-    for scene in sorted({w.payload["scene"] for w in items}):
-        out[scene_split(scene, p["split"], manifest["dataset"]["seed"])].append(scene)
-    return {"splits": out}
+    out: dict[str, set[str]] = {name: set() for name in SPLITS}
+    for w in items:
+        out[w.payload["split"]].add(w.payload["scene"])
+    return {"splits": {name: sorted(scenes) for name, scenes in out.items()}}
 
 
 def rematch(
@@ -109,7 +110,8 @@ def process(work: WorkItem, ctx: ItemContext) -> Item:
     for pattern, ratio in zip(
         (PHYSICS_NEGATIVE, SCENE_NEGATIVE, REMATCHED_NEGATIVE), p["pattern_ratios"], strict=True
     ):
-        want = int(round(ratio * len(positives)))
+        # At least one negative of each pattern with a positive ratio, where the snapshot has one.
+        want = max(1, round(ratio * len(positives))) if ratio > 0 else 0
         if pattern == REMATCHED_NEGATIVE:
             picked = _take(np.arange(len(i)), want, rng)
             a, b = ds["p1"][positives][i[picked]], ds["p2"][positives][j[picked]]
@@ -131,6 +133,9 @@ def process(work: WorkItem, ctx: ItemContext) -> Item:
     return {
         "datasets": {
             "tsdf": ds["tsdf"][k],
+            # Which voxels any fused frame updated (weight > 0), 8 along z per byte: the trainer's
+            # input transform tells unobserved voxels (tsdf 1) from observed free space (also 1).
+            "observed": np.packbits(ds["weight"][k] > 0, axis=-1),
             "p1": p1.astype(np.float32),
             "p2": p2.astype(np.float32),
             # Continuous voxel coordinates: voxel (i, j, k) has its centre at integer (i, j, k).
@@ -144,7 +149,7 @@ def process(work: WorkItem, ctx: ItemContext) -> Item:
             "snapshot": k,
             "snapshot_frames": int(ds["snapshot_frames"][k]),
             "num_objects": int(len(ds["object_ids"])),
-            "split": scene_split(scene_id, p["split"], ctx.manifest["dataset"]["seed"]),
+            "split": work.payload["split"],
             "volume_origin": origin.tolist(),
             "voxel_size": voxel,
         },
@@ -155,7 +160,7 @@ STAGE = Stage(
     name="mine",
     directory="samples",
     schema="datagen.samples",
-    schema_version=1,
+    schema_version=2,
     group="samples",
     inputs=("scenes",),
     keyed_inputs=False,
