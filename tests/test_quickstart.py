@@ -6,8 +6,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from datagen.stages.mine import PHYSICS_NEGATIVE, POSITIVE, SCENE_NEGATIVE
+from datagen.stages.mine import PHYSICS_NEGATIVE, POSITIVE, REMATCHED_NEGATIVE, SCENE_NEGATIVE
 
+from datagen.loaders import iter_samples
 from datagen.manifest import load_manifest
 from datagen.record import Record
 from datagen.runner import run
@@ -43,6 +44,7 @@ def test_patterns_follow_the_ratios_on_quickstart_data(quickstart):
     scenes = dict(iter_items(record, "scenes"))
     samples = list(iter_items(record, "mine"))
     assert samples
+    rematched, pairs = 0, []
     for _, item in samples:
         scene = scenes[item["attrs"]["scene_id"]]["datasets"]
         visible = scene["visible"][:, item["attrs"]["snapshot"]]
@@ -53,15 +55,22 @@ def test_patterns_follow_the_ratios_on_quickstart_data(quickstart):
         counts = np.bincount(item["datasets"]["pattern"], minlength=4)
         n_pos = counts[POSITIVE]
         assert n_pos == min((visible & scene["label"]).sum(), manifest["mine"]["max_positives"])
+        # At least one negative per pattern wherever the snapshot has one (the ratios are > 0).
         for pattern, ratio in zip((PHYSICS_NEGATIVE, SCENE_NEGATIVE), ratios, strict=False):
-            assert counts[pattern] == min(round(ratio * n_pos), pools[pattern])
-        assert counts[3] <= round(ratios[2] * n_pos)
+            assert counts[pattern] == min(max(1, round(ratio * n_pos)), pools[pattern])
+        assert counts[REMATCHED_NEGATIVE] <= max(1, round(ratios[2] * n_pos))
+        rematched += counts[REMATCHED_NEGATIVE] > 0
+        pairs.append(counts.sum())
+    assert rematched > len(samples) / 2
+    assert np.median(pairs) >= 20  # tens of pairs per sample, not a 512-pair item of padding
 
 
-def test_no_scene_in_two_splits(quickstart):
+def test_every_split_has_a_scene_and_no_scene_is_in_two(quickstart):
     out, _, _ = quickstart
     record = Record.load(out)
     splits = record.extra["splits"]
+    assert all(splits[name] for name in ("train", "val", "test"))
+    assert all(list(iter_samples(out, name)) for name in ("train", "val", "test"))
     seen = [s for ids in splits.values() for s in ids]
     assert len(seen) == len(set(seen))  # each scene in exactly one split
     assert set(seen) == {key for key, _ in iter_items(record, "scenes")}
