@@ -104,6 +104,24 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_train(args: argparse.Namespace) -> int:
+    from datagen.cpn import require_torch
+
+    require_torch()
+    from datagen.cpn.train import train
+
+    train(
+        args.dataset,
+        args.out,
+        args.config,
+        resume=args.resume,
+        finetune=args.finetune,
+        device=args.device,
+        progress=not args.no_progress,
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="datagen", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -142,9 +160,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--glb", type=Path, required=True)
     p.set_defaults(func=cmd_export)
 
+    p = sub.add_parser(
+        "train", help="train the contact point network on a dataset's samples (resumable; torchrun for many)"
+    )
+    p.add_argument("dataset", type=Path, help="dataset directory (its samples and splits)")
+    p.add_argument("--out", required=True, type=Path, help="run directory (checkpoints, metrics)")
+    p.add_argument("--config", type=Path, default=None, help="training config TOML (schemas/train.v1.json)")
+    p.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
+    p.add_argument("--finetune", action="store_true", help="start from --out's weights on this dataset")
+    p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.set_defaults(func=cmd_train)
+
     p = sub.add_parser("bench", help="per-stage throughput on this machine")
-    p.add_argument("stage", choices=["objects", "analyze", "validate", "scenes", "loader"])
-    p.add_argument("--dir", default="data/quickstart", help="dataset for `bench loader`")
+    p.add_argument("stage", choices=["objects", "analyze", "validate", "scenes", "loader", "train"])
+    p.add_argument("--dir", default="data/quickstart", help="dataset for `bench loader` and `bench train`")
     p.set_defaults(func=cmd_bench)
     return parser
 

@@ -228,14 +228,25 @@ def bench_loader(directory: str = "data/quickstart", num_pairs: int = 512, repea
     return "\n".join(lines)
 
 
+def bench_train(directory: str = "data/quickstart") -> str:
+    """CPN training and inference throughput (needs torch; `datagen.cpn.bench`)."""
+    from datagen.cpn import require_torch
+
+    require_torch()
+    from datagen.cpn.bench import bench_train as run
+
+    return run(directory)
+
+
 BENCHES = {
     "objects": bench_objects,
     "analyze": bench_analyze,
     "validate": bench_validate,
     "scenes": bench_scenes,
     "loader": bench_loader,
+    "train": bench_train,
 }
 
 
 def run_bench(stage: str, directory: str = "data/quickstart") -> str:
-    return bench_loader(directory) if stage == "loader" else BENCHES[stage]()
+    return BENCHES[stage](directory) if stage in ("loader", "train") else BENCHES[stage]()

@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from datagen.errors import ManifestError
-from datagen.schemas import resolve_manifest
+from datagen.schemas import resolve_config
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -22,14 +22,19 @@ def load_manifest(path: str | Path) -> dict[str, Any]:
 
     Raises ManifestError (naming the file, the key and what was expected) before any work starts.
     """
+    return load_config(path, "manifest", 1)
+
+
+def load_config(path: str | Path, layout: str, version: int) -> dict[str, Any]:
+    """Parse the TOML file at `path` and validate it against `schemas/<layout>.v<version>.json`."""
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
     except FileNotFoundError as exc:
-        raise ManifestError(f"{path}: manifest not found") from exc
+        raise ManifestError(f"{path}: {layout} not found") from exc
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ManifestError(f"{path}: not valid TOML ({exc})") from exc
-    return resolve_manifest(data, source=str(path), base_dir=path.resolve().parent)
+    return resolve_config(data, layout, version, source=str(path), base_dir=path.resolve().parent)
 
 
 def manifest_hash(manifest: dict[str, Any]) -> str:

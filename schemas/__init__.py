@@ -1,5 +1,11 @@
 """Versioned layouts of every shard kind and of the manifest, as JSON, and their validator."""
 
-from datagen.schemas.validate import load_layout, resolve_manifest, shard_layout, validate_shard
+from datagen.schemas.validate import (
+    load_layout,
+    resolve_config,
+    resolve_manifest,
+    shard_layout,
+    validate_shard,
+)
 
-__all__ = ["load_layout", "resolve_manifest", "shard_layout", "validate_shard"]
+__all__ = ["load_layout", "resolve_config", "resolve_manifest", "shard_layout", "validate_shard"]

@@ -63,8 +63,15 @@ def resolve_manifest(data: dict[str, Any], *, source: str, base_dir: Path) -> di
     Raises ManifestError naming `source`, the dotted key and what was expected. Keys marked
     `"path": true` are resolved to absolute paths against `base_dir` (the manifest's folder).
     """
-    layout = load_layout("manifest", 1)
-    return _resolve_table(data, layout["fields"], "", source, base_dir)
+    return resolve_config(data, "manifest", 1, source=source, base_dir=base_dir)
+
+
+def resolve_config(
+    data: dict[str, Any], layout: str, version: int, *, source: str, base_dir: Path
+) -> dict[str, Any]:
+    """Validate a parsed TOML file against the field layout `<layout>.v<version>.json` (the manifest's,
+    the trainer's `train`) and return it with every default filled in; errors as `resolve_manifest`."""
+    return _resolve_table(data, load_layout(layout, version)["fields"], "", source, base_dir)
 
 
 def _resolve_table(
