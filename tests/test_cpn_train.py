@@ -121,6 +121,8 @@ def test_refusals_name_the_file_and_the_mismatch(dataset, tmp_path):
     sessions = json.loads((run / "run.json").read_text())["sessions"]
     assert sessions[-1]["kind"] == "finetune" and sessions[-1]["from_dataset_hash"] == mine
     assert load_checkpoint(run / "last.pt")["dataset_hash"] == theirs
+    assert (run / "finetuned-from-step-4.pt").exists()  # nothing of the first run is lost
+    assert [e["epoch"] for e in _epochs(run)] == [1, 2, 1] and len(_steps(run)) == 6
     # Samples of another schema version: refused before any work, naming the file and both versions.
     with h5py.File(other / "samples" / "mine-00000.h5", "r+") as f:
         f.attrs["schema_version"] = 1

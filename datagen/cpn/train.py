@@ -22,6 +22,7 @@ import hashlib
 import json
 import math
 import os
+import shutil
 import time
 from dataclasses import dataclass
 from datetime import datetime, timezone
@@ -187,7 +188,9 @@ def train(
 
     resume: continue RUN_DIR/last.pt exactly (refused for another dataset, naming both hashes, and
     for a config that differs in anything but `train.epochs`). finetune: start from last.pt's
-    weights on this dataset, with a fresh optimiser and epoch 0. stop_after_step: checkpoint and
+    weights on this dataset (copied to RUN_DIR/finetuned-from-step-K.pt), with a fresh optimiser,
+    epoch 0 and the config's `train` section (the `model` section must be the checkpoint's);
+    the step count and the logs go on. stop_after_step: checkpoint and
     return after this global step (a time-boxed run; `resume` continues it).
     Returns the last epoch's metrics entry (or the step reached when stopped early).
     """
@@ -205,10 +208,10 @@ def train(
                 f"{last}: trained on dataset {checkpoint['dataset_hash'][:16]}, but {dataset} is "
                 f"{data_hash[:16]}; --finetune starts from its weights on this dataset instead"
             )
-        if finetune:  # the weights were trained on this input transform
-            changed = _config_changes(checkpoint["config"], {"model": config["model"]})
-        elif given is None:
+        if given is None:
             config, changed = checkpoint["config"], []
+        elif finetune:  # a new optimisation, but the weights were trained on this input transform
+            changed = _config_changes(checkpoint["config"], {"model": given["model"]})
         else:
             changed = [k for k in _config_changes(checkpoint["config"], given) if k != "train.epochs"]
         if changed:
@@ -267,11 +270,12 @@ def _train(
     best_ap = -1.0
     if checkpoint is not None:
         model.load_state_dict(checkpoint["model"])
+        step = checkpoint["step"]  # a fine-tuning continues the step count, so the logs stay in order
         if not finetune:
             optimizer.load_state_dict(checkpoint["optimizer"])
             scheduler.load_state_dict(checkpoint["scheduler"])
             set_rng_states(checkpoint["rng"])
-            epoch, epoch_step, step = checkpoint["epoch"], checkpoint["epoch_step"], checkpoint["step"]
+            epoch, epoch_step = checkpoint["epoch"], checkpoint["epoch_step"]
             sums, best_ap = checkpoint["train_sums"], checkpoint["best_ap"]
     autocast = dev.type == "cuda" and t["bf16"]
     net: torch.nn.Module = model
@@ -287,7 +291,9 @@ def _train(
         run_dir.mkdir(parents=True, exist_ok=True)
         _write_run(run_dir, config, dataset, data_hash, dev, procs, model, checkpoint, finetune, step)
         for log in ("metrics.jsonl", "steps.jsonl"):
-            _truncate_log(run_dir / log, step if checkpoint is not None and not finetune else -1)
+            _truncate_log(run_dir / log, step)
+        if finetune:  # keep the weights it starts from
+            shutil.copyfile(run_dir / LAST, run_dir / f"finetuned-from-step-{step}.pt")
     writer = _tensorboard(run_dir) if procs.main else None
 
     def state() -> dict[str, Any]:
@@ -307,6 +313,8 @@ def _train(
         }
 
     entry: dict[str, Any] = {}
+    if epoch >= t["epochs"] and procs.main and progress:
+        tqdm.write(f"{run_dir}: all {t['epochs']} epochs done (raise train.epochs to train on)")
     while epoch < t["epochs"]:
         sampler = DistributedSampler(train_set, num_replicas=procs.world, rank=procs.rank, seed=t["seed"])
         sampler.set_epoch(epoch)
@@ -366,6 +374,8 @@ def _train(
                 save_checkpoint(run_dir / LAST, state())
             if stop:
                 bar.close()
+                if writer is not None:
+                    writer.close()
                 return {"step": step, "epoch": epoch, "stopped": True}
             waited = time.perf_counter()
         bar.close()
