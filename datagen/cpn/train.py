@@ -25,7 +25,7 @@ import os
 import shutil
 import time
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import datetime, timedelta, timezone
 from pathlib import Path
 from typing import Any
 
@@ -233,7 +233,10 @@ def train(
         dev = torch.device("cuda", procs.local_rank)
         torch.cuda.set_device(dev)
     if procs.world > 1 and not dist.is_initialized():
-        dist.init_process_group("nccl" if dev.type == "cuda" else "gloo")
+        # Rank 0 validates while the others wait: allow a long validation split.
+        backend = "nccl" if dev.type == "cuda" else "gloo"
+        dist.init_process_group(backend, timeout=timedelta(hours=6))
+    deterministic, benchmark = torch.are_deterministic_algorithms_enabled(), torch.backends.cudnn.benchmark
     if t["deterministic"]:
         os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
         torch.use_deterministic_algorithms(True)
@@ -242,7 +245,9 @@ def train(
         return _train(
             dataset, run_dir, config, checkpoint, finetune, data_hash, dev, procs, progress, stop_after_step
         )
-    finally:
+    finally:  # the process's global settings as they were (train may be one call among others)
+        torch.use_deterministic_algorithms(deterministic)
+        torch.backends.cudnn.benchmark = benchmark
         if procs.world > 1 and dist.is_initialized():
             dist.destroy_process_group()
 
