@@ -19,13 +19,12 @@ so a resumed run in deterministic mode repeats the uninterrupted run's losses.
 from __future__ import annotations
 
 import hashlib
-import json
 import math
 import os
 import shutil
 import time
 from dataclasses import dataclass
-from datetime import datetime, timedelta, timezone
+from datetime import timedelta
 from pathlib import Path
 from typing import Any
 
@@ -37,12 +36,11 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import DataLoader, DistributedSampler
 from tqdm import tqdm
 
-import datagen
-from datagen.atomic import write_text_atomic
 from datagen.cpn.checkpoint import BEST, LAST, load_checkpoint, rng_states, save_checkpoint, set_rng_states
 from datagen.cpn.inference import select_device, volume_logits
 from datagen.cpn.metrics import pair_metrics
 from datagen.cpn.model import CPN
+from datagen.cpn.runlog import append_line, log_epoch, print_epoch, tensorboard, truncate_log, write_run
 from datagen.cpn.transform import InputTransform, augment, draw_augmentation
 from datagen.errors import DatagenError
 from datagen.loaders import SAMPLES, iter_samples, observed_mask, sample_index, samples_hash, torch_dataset
@@ -143,26 +141,6 @@ def _config_changes(saved: dict[str, Any], given: dict[str, Any]) -> list[str]:
         for key, value in fields.items()
         if saved.get(section, {}).get(key) != value
     ]
-
-
-def _truncate_log(path: Path, step: int) -> None:
-    """Drop lines of a JSONL log written after `step` (by a run stopped after its last checkpoint)."""
-    if path.exists():
-        lines = [line for line in path.read_text().splitlines() if json.loads(line)["step"] <= step]
-        write_text_atomic(path, "".join(line + "\n" for line in lines))
-
-
-def _append(path: Path, entry: dict[str, Any]) -> None:
-    with open(path, "a") as fh:
-        fh.write(json.dumps(entry) + "\n")
-
-
-def _tensorboard(run_dir: Path) -> Any:
-    try:
-        from torch.utils.tensorboard import SummaryWriter
-    except ImportError:  # tensorboard not installed: metrics.jsonl only
-        return None
-    return SummaryWriter(str(run_dir / "tb"))
 
 
 def parameters_sha256(state: dict[str, torch.Tensor]) -> str:
@@ -294,12 +272,12 @@ def _train(
     per_process = t["batch_volumes"] // procs.world
     if procs.main:
         run_dir.mkdir(parents=True, exist_ok=True)
-        _write_run(run_dir, config, dataset, data_hash, dev, procs, model, checkpoint, finetune, step)
+        write_run(run_dir, config, dataset, data_hash, dev, procs.world, model, checkpoint, finetune, step)
         for log in ("metrics.jsonl", "steps.jsonl"):
-            _truncate_log(run_dir / log, step)
+            truncate_log(run_dir / log, step)
         if finetune:  # keep the weights it starts from
             shutil.copyfile(run_dir / LAST, run_dir / f"finetuned-from-step-{step}.pt")
-    writer = _tensorboard(run_dir) if procs.main else None
+    writer = tensorboard(run_dir) if procs.main else None
 
     def state() -> dict[str, Any]:
         return {
@@ -368,7 +346,7 @@ def _train(
             bar.set_postfix(loss=f"{value:.4f}", vol_s=f"{volumes_s:.2f}", refresh=False)
             bar.update(1)
             if procs.main:
-                _append(
+                append_line(
                     run_dir / "steps.jsonl",
                     {"step": step, "epoch": epoch, "loss": value, "lr": scheduler.get_last_lr()[0]},
                 )
@@ -413,10 +391,10 @@ def _train(
             save_checkpoint(run_dir / LAST, {**state(), "metrics": entry})
             if improved:
                 save_checkpoint(run_dir / BEST, {**state(), "metrics": entry})
-            _append(run_dir / "metrics.jsonl", entry)
+            append_line(run_dir / "metrics.jsonl", entry)
             if writer is not None:
-                _log_epoch(writer, entry)
-            _print_epoch(entry, progress)
+                log_epoch(writer, entry)
+            print_epoch(entry, progress)
         if procs.world > 1:
             dist.barrier()
     if writer is not None:
@@ -446,67 +424,3 @@ def _prepare(
         tsdf, observed = (torch.stack([v[j] for v, _ in parts]) for j in range(2))
         p1, p2 = (torch.stack([c[j] for _, c in parts]) for j in range(2))
     return transform(tsdf, observed), p1, p2, b["label"], b["mask"]
-
-
-def _write_run(
-    run_dir: Path,
-    config: dict[str, Any],
-    dataset: Path,
-    data_hash: str,
-    dev: torch.device,
-    procs: Processes,
-    model: CPN,
-    checkpoint: dict[str, Any] | None,
-    finetune: bool,
-    step: int,
-) -> None:
-    """RUN_DIR/run.json: the resolved config and dataset, and one entry per session (start, resume)."""
-    path = run_dir / "run.json"
-    run = json.loads(path.read_text()) if path.exists() else {"sessions": []}
-    run.update(
-        config=config,
-        dataset=str(dataset.resolve()),
-        dataset_hash=data_hash,
-        transform=InputTransform(**config["model"]).to_dict(),
-        parameters=sum(p.numel() for p in model.parameters()),
-    )
-    run["sessions"].append(
-        {
-            "started": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-            "kind": "finetune" if finetune else "resume" if checkpoint is not None else "start",
-            "from_step": step,
-            "from_dataset_hash": None if checkpoint is None else checkpoint["dataset_hash"],
-            "device": str(dev) if dev.type == "cpu" else torch.cuda.get_device_name(dev),
-            "processes": procs.world,
-            "datagen": datagen.__version__,
-            "torch": torch.__version__,
-            "numpy": np.__version__,
-        }
-    )
-    write_text_atomic(path, json.dumps(run, indent=1) + "\n")
-
-
-def _log_epoch(writer: Any, entry: dict[str, Any]) -> None:
-    writer.add_scalar("train/epoch_loss", entry["train_loss"], entry["step"])
-    if entry["val"]:
-        for name in ("loss", "accuracy", "ap"):
-            if entry["val"][name] is not None:
-                writer.add_scalar(f"val/{name}", entry["val"][name], entry["step"])
-        for pattern, rate in entry["val"]["rejection"].items():
-            if rate is not None:
-                writer.add_scalar(f"val/rejection_pattern{pattern}", rate, entry["step"])
-
-
-def _print_epoch(entry: dict[str, Any], progress: bool) -> None:
-    if not progress:
-        return
-    val = entry["val"]
-    text = f"epoch {entry['epoch']}: train loss {entry['train_loss']:.4f}"
-    if val:
-        ap = "n/a" if val["ap"] is None else f"{val['ap']:.3f}"
-        rejection = ", ".join(
-            f"{p} {'n/a' if r is None else f'{r:.2f}'}" for p, r in val["rejection"].items()
-        )
-        text += f"; val loss {val['loss']:.4f}, accuracy {val['accuracy']:.3f}, AP {ap}"
-        text += f", rejected per pattern {rejection}"
-    tqdm.write(text)
