@@ -169,7 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue the run in --out exactly")
     p.add_argument("--finetune", action="store_true", help="start from --out's weights on this dataset")
     p.add_argument("--device", choices=["auto", "cpu", "cuda"], default="auto")
-    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--no-progress", action="store_true", help="quiet: no progress bars or epoch lines")
     p.set_defaults(func=cmd_train)
 
     p = sub.add_parser("bench", help="per-stage throughput on this machine")
