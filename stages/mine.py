@@ -24,7 +24,7 @@ POSITIVE, PHYSICS_NEGATIVE, SCENE_NEGATIVE, REMATCHED_NEGATIVE = 0, 1, 2, 3
 
 
 def plan(manifest: dict[str, Any], upstream: dict[str, list[str]]) -> list[WorkItem]:
-    """Item '<scene id>.s<k>' for snapshot k of every scene, with the scene's split (of all planned scenes)."""
+    """Item '<scene id>.s<k>' for snapshot k of every scene, with its split (`assign_splits` of all)."""
     snapshots = len(manifest["scenes"]["snapshot_frames"])
     assigned = assign_splits(upstream["scenes"], manifest["mine"]["split"], manifest["dataset"]["seed"])
     split_of = {scene: name for name, scenes in assigned.items() for scene in scenes}
