@@ -237,6 +237,16 @@ def bench_detect() -> str:
     return format_benchmark(run_benchmark())
 
 
+def bench_train(directory: str = "data/quickstart") -> str:
+    """CPN training and inference throughput (needs torch; `datagen.cpn.bench`)."""
+    from datagen.cpn import require_torch
+
+    require_torch()
+    from datagen.cpn.bench import bench_train as run
+
+    return run(directory)
+
+
 BENCHES = {
     "objects": bench_objects,
     "analyze": bench_analyze,
@@ -244,8 +254,9 @@ BENCHES = {
     "scenes": bench_scenes,
     "loader": bench_loader,
     "detect": bench_detect,
+    "train": bench_train,
 }
 
 
 def run_bench(stage: str, directory: str = "data/quickstart") -> str:
-    return bench_loader(directory) if stage == "loader" else BENCHES[stage]()
+    return BENCHES[stage](directory) if stage in ("loader", "train") else BENCHES[stage]()

@@ -23,17 +23,22 @@ def load_manifest(path: str | Path, *, layout: str = "manifest") -> dict[str, An
     `layout`: the manifest kind (`schemas/<layout>.v1.json`), a dataset manifest by default.
     Raises ManifestError (naming the file, the key and what was expected) before any work starts.
     """
+    manifest = load_config(path, layout, 1)
+    if layout == "manifest":
+        check_manifest(manifest, str(path))
+    return manifest
+
+
+def load_config(path: str | Path, layout: str, version: int) -> dict[str, Any]:
+    """Parse the TOML file at `path` and validate it against `schemas/<layout>.v<version>.json`."""
     path = Path(path)
     try:
         data = tomllib.loads(path.read_text())
     except FileNotFoundError as exc:
-        raise ManifestError(f"{path}: manifest not found") from exc
+        raise ManifestError(f"{path}: {layout} not found") from exc
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ManifestError(f"{path}: not valid TOML ({exc})") from exc
-    manifest = resolve_layout(data, layout, 1, source=str(path), base_dir=path.resolve().parent)
-    if layout == "manifest":
-        check_manifest(manifest, str(path))
-    return manifest
+    return resolve_layout(data, layout, version, source=str(path), base_dir=path.resolve().parent)
 
 
 def check_manifest(manifest: dict[str, Any], source: str) -> None:
