@@ -78,7 +78,8 @@ def test_every_python_block_runs_on_its_own(quickstart, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     ran = 0
     for lang, code in BLOCKS:
-        if lang == "python":
+        # the scoring snippet needs a trained checkpoint: tests/test_cpn_train.py runs it on one
+        if lang == "python" and "datagen.cpn.load" not in code:
             exec(compile(code, "README.md", "exec"), {"__name__": "__readme__"})  # a fresh namespace each
             ran += 1
     assert ran >= 2
