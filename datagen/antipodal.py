@@ -24,6 +24,34 @@ def face_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return _unit(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]))
 
 
+# Rays that leave through a vertex or an edge of the mesh can slip between its triangles (Embree
+# is watertight only up to float rounding); they are cast again from origins moved this far (m)
+# off the ray, each way along two directions perpendicular to it.
+RECAST_SHIFT = 1e-6
+
+
+def _cast(scene: o3d.t.geometry.RaycastingScene, origins: np.ndarray, directions: np.ndarray) -> tuple:
+    """(t [N] float64, inf where nothing is hit; face [N] int64) of rays [N,3] + [N,3] (unit)."""
+    rays = o3d.core.Tensor(np.c_[origins, directions].astype(np.float32))
+    hits = scene.cast_rays(rays, nthreads=1)
+    return hits["t_hit"].numpy().astype(np.float64), hits["primitive_ids"].numpy().astype(np.int64)
+
+
+def _recast(scene: o3d.t.geometry.RaycastingScene, origins: np.ndarray, directions: np.ndarray) -> tuple:
+    """`_cast` of missed rays again from 4 origins `RECAST_SHIFT` off each: the nearest hit."""
+    ref = np.where(np.abs(directions[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 1.0, 0.0]])
+    u = np.cross(directions, ref)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    w = np.cross(directions, u)
+    t = np.full(len(origins), np.inf)
+    face = np.full(len(origins), -1, dtype=np.int64)
+    for shift in (u, -u, w, -w):
+        ts, fs = _cast(scene, origins + RECAST_SHIFT * shift, directions)
+        nearer = ts < t
+        t[nearer], face[nearer] = ts[nearer], fs[nearer]
+    return t, face
+
+
 def contact_pairs(
     vertices: np.ndarray,
     faces: np.ndarray,
@@ -35,8 +63,9 @@ def contact_pairs(
     """Contact pairs of a mesh: every vertex with a usable normal against the surface behind it.
 
     The ray starts `offset` (m) inside the surface at p1 - offset·n1 and runs along -n1; p2 is its
-    first hit (exact ray casting, Open3D's Embree scene, one thread). Pairs with 0 < w ≤ max_width
-    are kept.
+    first hit (exact ray casting, Open3D's Embree scene, one thread; a ray that slips through a
+    vertex or an edge is cast again from `RECAST_SHIFT` beside it, so on a closed mesh every
+    vertex finds its p2). Pairs with 0 < w ≤ max_width are kept.
 
     Returns p1, p2, n1 (unit vertex normal), n2 (unit normal of the hit face) [N,3] float64,
     width [N], vertex [N] (source vertex), face [N] (hit face), and counts: `degenerate_normals`
@@ -54,10 +83,10 @@ def contact_pairs(
     scene.add_triangles(
         o3d.core.Tensor(vertices.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32))
     )
-    rays = o3d.core.Tensor(np.c_[origins, -n1].astype(np.float32))
-    hits = scene.cast_rays(rays, nthreads=1)
-    t = hits["t_hit"].numpy().astype(np.float64)
-    face = hits["primitive_ids"].numpy().astype(np.int64)
+    t, face = _cast(scene, origins, -n1)
+    missed = np.flatnonzero(~np.isfinite(t))
+    if len(missed):
+        t[missed], face[missed] = _recast(scene, origins[missed], -n1[missed])
     hit = np.isfinite(t)
     # p1 lies `offset` behind the ray origin on the same line.
     width = t + offset

@@ -176,3 +176,35 @@ def test_analyze_mesh_arrays(panda):
         assert result[name].shape == shape, name
     assert result["label"].sum() == (result["score"] >= 0.999).sum()
     assert all(isinstance(c, int) for c in result["counts"].values())
+
+
+@pytest.mark.parametrize(
+    "primitive",
+    [{"type": "box", "size": [0.03, 0.05, 0.2]}, {"type": "cylinder", "radius": 0.02, "height": 0.1}],
+)
+def test_every_vertex_of_a_rotated_closed_mesh_keeps_its_pair(primitive):
+    """Rays leaving through a vertex or an edge used to be lost (102 face-interior vertices of the
+    30 × 50 × 200 mm box in one pose, 8 cap vertices of the cylinder): none may be."""
+    from scipy.spatial.transform import Rotation
+
+    from datagen.primitives import primitive_mesh
+
+    mesh = primitive_mesh(primitive, 0.003)
+    for seed in range(3):
+        pose = np.eye(4)
+        pose[:3, :3] = Rotation.random(random_state=seed).as_matrix()
+        pose[:3, 3] = [0.01, -0.02, 0.03]
+        posed = mesh.copy().apply_transform(pose)
+        pairs = contact_pairs(posed.vertices, posed.faces, posed.vertex_normals, max_width=1.0)
+        assert pairs["counts"] == {"degenerate_normals": 0, "no_hit": 0, "too_wide": 0}
+        assert len(pairs["p1"]) == len(posed.vertices)
+        # p2 lies on the surface, on the far side: for vertices inside a face of the box (normal
+        # along a box axis) the width is the box's extent along that axis
+        _, distance, _ = trimesh.proximity.closest_point(posed, pairs["p2"])
+        assert distance.max() < 1e-6
+        local = pairs["n1"] @ pose[:3, :3]  # normals in the primitive's frame
+        axis = np.abs(local).argmax(1)
+        on_face = np.abs(local).max(1) > 1 - 1e-9
+        if primitive["type"] == "box":
+            extent = np.asarray(primitive["size"])[axis[on_face]]
+            np.testing.assert_allclose(pairs["width"][on_face], extent, atol=2e-6)
