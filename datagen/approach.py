@@ -724,7 +724,8 @@ def surface_free_mask(
 # --- reference: python-fcl, one pose at a time -------------------------------------------------------
 
 
-def _bvh(vertices: np.ndarray, faces: np.ndarray) -> fcl.BVHModel:
+def bvh_model(vertices: np.ndarray, faces: np.ndarray) -> fcl.BVHModel:
+    """A python-fcl BVH of a triangle mesh [V,3]/[F,3] (its frame)."""
     model = fcl.BVHModel()
     model.beginModel(len(vertices), len(faces))
     model.addSubModel(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64))
@@ -743,8 +744,10 @@ def collides_fcl(
 
     python-fcl BVH of the gripper part meshes against the object's full BVH (surface crossings).
     """
-    obj = fcl.CollisionObject(_bvh(mesh_vertices, mesh_faces), fcl.Transform())
-    parts = [fcl.CollisionObject(_bvh(p.mesh.vertices, p.mesh.faces), fcl.Transform()) for p in gripper.parts]
+    obj = fcl.CollisionObject(bvh_model(mesh_vertices, mesh_faces), fcl.Transform())
+    parts = [
+        fcl.CollisionObject(bvh_model(p.mesh.vertices, p.mesh.faces), fcl.Transform()) for p in gripper.parts
+    ]
     request = fcl.CollisionRequest()
     out = np.zeros(len(frames), dtype=bool)
     for i, (frame, opening) in enumerate(zip(frames, openings, strict=True)):

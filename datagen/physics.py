@@ -326,6 +326,8 @@ class PhysicsProfile:
     close_overshoot: float = 0.005  # m the target may pass closed: kp · this ≥ max_force
     multiccd: bool = True  # several contacts for flat convex-convex faces (mesh parts on pads)
     island_discovery: bool = False
+    pad_rim_radius: float = 0.0035  # m; the pads' rounded rim (`pad_geometry`), 0 = sharp box pads
+    pad_rim_friction: float = 0.15  # the rim's friction, a fraction of the object's
 
     def as_dict(self) -> dict[str, Any]:
         """Every field, JSON-ready (stored as the `validated` shard's attributes)."""
@@ -426,7 +428,7 @@ class TrialModel:
     """
 
     model: mujoco.MjModel
-    check_model: mujoco.MjModel  # the same model colliding the whole finger hulls (pregrasp check)
+    check_model: mujoco.MjModel | None  # the same model colliding the whole finger hulls (pregrasp check)
     hand: HandSpec
     profile: PhysicsProfile
     object_mass: float
@@ -470,6 +472,11 @@ CONTROL_SPEC = int(
     | mujoco.mjtState.mjSTATE_MOCAP_POS
     | mujoco.mjtState.mjSTATE_MOCAP_QUAT
 )
+
+# Collision classes: hand geoms collide only with object geoms, never with each other.
+HAND_CONTACT = {"contype": 1, "conaffinity": 2}
+OBJECT_CONTACT = {"contype": 2, "conaffinity": 1}
+NO_CONTACT = {"contype": 0, "conaffinity": 0}
 
 
 def _aabb_inertia(mass: float, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -533,32 +540,45 @@ def _check_part(k: int, pts: np.ndarray, name: str) -> None:
         raise ItemError(f"physics: object {name}: convex part {k} is degenerate (flat or collinear vertices)")
 
 
-def _add_box(body: Any, box: Box, sign: float, **kw: Any) -> Any:
-    c = np.array(box.center, dtype=np.float64)
-    c[:2] *= sign  # finger1 is finger2 rotated 180° about z: x and y flip
-    return body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=list(box.half), pos=c.tolist(), **kw)
-
-
 def _add_hull(spec: mujoco.MjSpec, body: Any, name: str, vertices: np.ndarray, **kw: Any) -> Any:
     """A mesh geom `name` of the convex hull of `vertices` [V,3] (body frame)."""
     spec.add_mesh(name=name, uservert=vertices.ravel().tolist())
     return body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, **kw)
 
 
-def build_model(
-    obj: ObjectSpec, hand: HandSpec | None = None, profile: PhysicsProfile | None = None
-) -> TrialModel:
-    """Compile the trial model of one object (see the module docstring for frames and bodies).
+def pad_geometry(pad: Box, rim_radius: float) -> tuple[Box, list[tuple[np.ndarray, np.ndarray]]]:
+    """The rounded pad: (core box, rim capsule axes [(start [3], end [3]), ...]), finger frame.
 
-    Raises `ItemError` (with the reason) when the object cannot be modelled: a degenerate convex
-    part, a non-positive volume, an unknown primitive, or any MuJoCo compile error.
+    The pad keeps the outline of `pad`. Its inner face (y = pad.lo[1]) is flat over the core and
+    rounds off at the finger's free edges, its tip (+z) and its two sides (±x), as the finger
+    mesh does there: the core is the pad less `rim_radius` on those three sides, and a capsule of
+    radius `rim_radius` runs along each of its face's edges there, its axis `rim_radius` behind
+    the face, so it is tangent to the face along the edge and the pad's section is a rounded
+    rectangle. Towards the palm (-z) the finger's inner face goes on past the pad, so the core
+    keeps the pad's edge there. Rim radius 0: the box itself, no capsules.
     """
-    hand = hand or HandSpec()
-    profile = profile or PhysicsProfile()
+    if rim_radius <= 0:
+        return pad, []
+    half = np.asarray(pad.half, np.float64)
+    if rim_radius > min(half[0], 2 * half[2]) or rim_radius > 2 * half[1]:
+        raise ValueError(f"pad rim radius {rim_radius} m does not fit the pad {pad}")
+    lo, hi = pad.lo.copy(), pad.hi.copy()
+    lo[0] += rim_radius
+    hi[0] -= rim_radius
+    hi[2] -= rim_radius
+    core = Box(tuple((hi - lo) / 2), tuple((hi + lo) / 2))
+    y = pad.lo[1] + rim_radius
+    tip = [np.array([lo[0], y, hi[2]]), np.array([hi[0], y, hi[2]])]
+    sides = [[np.array([x, y, lo[2]]), np.array([x, y, hi[2]])] for x in (lo[0], hi[0])]
+    return core, [tuple(tip), *map(tuple, sides)]
+
+
+def model_spec(profile: PhysicsProfile, name: str = "grasp_trial") -> mujoco.MjSpec:
+    """An empty `MjSpec` with the profile's simulation options (gravity off: loads are applied)."""
     if profile.integrator not in _INTEGRATORS or profile.solver not in _SOLVERS or profile.cone not in _CONES:
         raise ValueError(f"PhysicsProfile: bad integrator/solver/cone in {profile}")
     spec = mujoco.MjSpec()
-    spec.modelname = "grasp_trial"
+    spec.modelname = name
     opt = spec.option
     opt.timestep = profile.timestep
     opt.gravity = [0.0, 0.0, 0.0]
@@ -576,39 +596,67 @@ def build_model(
     opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_GRAVITY)
     if not profile.island_discovery:
         opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_ISLAND)
+    return spec
 
-    mu = float(obj.friction)
-    contact = {
+
+def contact_params(profile: PhysicsProfile, friction: float) -> dict[str, Any]:
+    """Geom contact attributes of the profile for Coulomb friction `friction`."""
+    return {
         "condim": profile.condim,
         "margin": profile.margin,
         "solref": [profile.effective_timeconst, profile.contact_dampratio],
         "solimp": list(profile.solimp),
+        "friction": [friction, friction * profile.torsion_radius, 0.0],
     }
-    hand_kw = {"contype": 1, "conaffinity": 2, "friction": [mu, mu * profile.torsion_radius, 0.0], **contact}
 
+
+@dataclass(eq=False)
+class HandGeoms:
+    """The geom specs `add_hand` made, by role (lists of `mujoco.MjsGeom`).
+
+    ``dynamics`` collide in the trials (palm hulls, pad cores and rims, the finger hulls cut
+    behind the pads); ``check`` are the whole finger hulls, colliding only in the pregrasp check
+    (`set_check_geometry`); ``rims`` are the pads' rim capsules.
+    """
+
+    dynamics: list[Any]
+    check: list[Any]
+    rims: list[Any]
+
+
+def add_hand(spec: mujoco.MjSpec, hand: HandSpec, profile: PhysicsProfile, friction: float) -> HandGeoms:
+    """Add the hand to `spec`: bodies ``mocap``, ``hand``, ``finger1``/``finger2``, their actuators,
+    the finger coupling and the hand-to-mocap weld (see the module docstring).
+
+    `friction`: the Coulomb coefficient of the hand's contacts, of which the pads' rims get the
+    fraction `PhysicsProfile.pad_rim_friction` (their geoms have priority 2, over the object's 1,
+    so that fraction governs there; everywhere else the object's own friction does).
+    """
+    if not hand.palm_hulls or not hand.finger_hulls:
+        raise ValueError(f"HandSpec {hand.name}: needs palm and finger hulls (see hand_spec)")
+    hand_kw = {**HAND_CONTACT, **contact_params(profile, friction)}
+    rim_mu = friction * profile.pad_rim_friction
+    rim_kw = {**hand_kw, "priority": 2, "friction": [rim_mu, rim_mu * profile.torsion_radius, 0.0]}
     spec.worldbody.add_body(name="mocap", mocap=True)
     hbody = spec.worldbody.add_body(name="hand")
     hbody.add_freejoint(name="hand")
     hbody.explicitinertial = True
     hbody.mass = hand.hand_mass
-    if not hand.palm_hulls or not hand.finger_hulls:
-        raise ValueError(f"HandSpec {hand.name}: needs palm and finger hulls (see hand_spec)")
     palm_points = np.concatenate([h.array() for h in hand.palm_hulls])
     ipos, inertia = _aabb_inertia(hand.hand_mass, palm_points)
     hbody.ipos, hbody.inertia = ipos.tolist(), inertia.tolist()
+    geoms = HandGeoms([], [], [])
     for i, hull in enumerate(hand.palm_hulls):
-        _add_hull(spec, hbody, f"palm{i}", hull.array(), **hand_kw)
+        geoms.dynamics.append(_add_hull(spec, hbody, f"palm{i}", hull.array(), **hand_kw))
     finger_points = np.concatenate([h.array() for h in hand.finger_hulls] + [_corners(hand.pad)])
     # Dynamics: the finger hulls less their front `pad_depth` (left to the pad); pregrasp check:
-    # the whole hulls (geoms "..._check", colliding only in `TrialModel.check_model`).
+    # the whole hulls (geoms "..._check", colliding only in the check model).
     cut = hand.pad.lo[1] + hand.pad_depth
     body_hulls = [_clip_hull(h.array(), np.array([0.0, 1.0, 0.0]), cut) for h in hand.finger_hulls]
     for body in body_hulls:
         if len(body) < 4 or np.linalg.svd(body - body.mean(0), compute_uv=False)[2] < 1e-7:
             raise ValueError(f"HandSpec {hand.name}: pad_depth {hand.pad_depth} m leaves a flat finger hull")
-    no_contact = {**hand_kw, "contype": 0, "conaffinity": 0}
-    cut_geoms: list[Any] = []
-    check_geoms: list[Any] = []
+    core, rim_axes = pad_geometry(hand.pad, profile.pad_rim_radius)
     for k, sign in ((1, -1.0), (2, 1.0)):
         flip = np.array([sign, sign, 1.0])  # finger1 is finger2 rotated 180° about z: x and y flip
         fb = hbody.add_body(name=f"finger{k}")
@@ -619,11 +667,31 @@ def build_model(
         jnt = fb.add_joint(name=f"finger{k}", type=mujoco.mjtJoint.mjJNT_SLIDE, axis=[0.0, sign, 0.0])
         jnt.limited = mujoco.mjtLimited.mjLIMITED_TRUE
         jnt.range = [0.0, hand.max_opening / 2]
-        _add_box(fb, hand.pad, sign, name=f"pad{k}", **hand_kw)
+        geoms.dynamics.append(
+            fb.add_geom(
+                name=f"pad{k}",
+                type=mujoco.mjtGeom.mjGEOM_BOX,
+                size=list(core.half),
+                pos=(np.asarray(core.center) * flip).tolist(),
+                **hand_kw,
+            )
+        )
+        for i, (a, b) in enumerate(rim_axes):
+            rim = fb.add_geom(
+                name=f"pad{k}_rim{i}",
+                type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+                fromto=np.concatenate([a * flip, b * flip]).tolist(),
+                size=[profile.pad_rim_radius, 0.0, 0.0],
+                **rim_kw,
+            )
+            geoms.dynamics.append(rim)
+            geoms.rims.append(rim)
         for i, body in enumerate(body_hulls):
-            cut_geoms.append(_add_hull(spec, fb, f"finger{k}_{i}", body * flip, **hand_kw))
+            geoms.dynamics.append(_add_hull(spec, fb, f"finger{k}_{i}", body * flip, **hand_kw))
         for i, hull in enumerate(hand.finger_hulls):
-            check_geoms.append(_add_hull(spec, fb, f"finger{k}_{i}_check", hull.array() * flip, **no_contact))
+            geoms.check.append(
+                _add_hull(spec, fb, f"finger{k}_{i}_check", hull.array() * flip, **{**hand_kw, **NO_CONTACT})
+            )
         act = spec.add_actuator(name=f"finger{k}", trntype=mujoco.mjtTrn.mjTRN_JOINT, target=f"finger{k}")
         act.set_to_intvelocity(kp=profile.finger_kp, kv=profile.finger_kv)
         act.ctrllimited = mujoco.mjtLimited.mjLIMITED_TRUE
@@ -645,87 +713,120 @@ def build_model(
     )
     weld.data = [0, 0, 0, 0, 0, 0, 1, 0, 0, 0, 1, 0]  # anchor, relpose = identity, torquescale 1
     weld.solref = [profile.weld_timeconst, 1.0]
+    return geoms
 
-    obody = spec.worldbody.add_body(name="object")
-    obody.add_freejoint(name="object")
-    obj_kw = {
-        "contype": 2,
-        "conaffinity": 1,
-        "priority": 1,
-        "friction": [mu, mu * profile.torsion_radius, 0.0],
-        **contact,
-    }
+
+def set_check_geometry(geoms: HandGeoms, check: bool) -> None:
+    """Switch the finger colliders between the dynamics' (cut hulls, pads) and the pregrasp check's
+    (whole hulls, pads). Takes effect at the next compile: MuJoCo leaves geoms that collide with
+    nothing out of its bounding volumes, so the check model is compiled apart."""
+    for geom in geoms.dynamics:
+        if geom.name.startswith("finger"):
+            geom.contype, geom.conaffinity = (
+                (0, 0) if check else (HAND_CONTACT["contype"], HAND_CONTACT["conaffinity"])
+            )
+    for geom in geoms.check:
+        geom.contype, geom.conaffinity = (
+            (HAND_CONTACT["contype"], HAND_CONTACT["conaffinity"]) if check else (0, 0)
+        )
+
+
+_PRIMITIVE_GEOMS = {
+    "box": (mujoco.mjtGeom.mjGEOM_BOX, lambda p: [float(s) / 2 for s in p["size"]]),
+    "sphere": (mujoco.mjtGeom.mjGEOM_SPHERE, lambda p: [float(p["radius"]), 0.0, 0.0]),
+    "cylinder": (mujoco.mjtGeom.mjGEOM_CYLINDER, lambda p: [float(p["radius"]), float(p["height"]) / 2, 0.0]),
+    "ellipsoid": (mujoco.mjtGeom.mjGEOM_ELLIPSOID, lambda p: [float(r) for r in p["radii"]]),
+}
+
+
+def add_object(
+    spec: mujoco.MjSpec, obj: ObjectSpec, profile: PhysicsProfile, name: str = "object"
+) -> np.ndarray:
+    """Add `obj` to `spec` as a free body `name` (joint `name`, geoms ``<name><k>``) at the origin;
+    returns its centre of mass in the object frame (the body frame sits there, object axes).
+
+    An exact primitive geom (a `mass` override sets its density: MuJoCo then derives every
+    constant from it), or one mesh geom per convex part with the mass properties of the
+    analysis mesh (`_mass_properties`). Object geoms have priority 1: their friction, solref,
+    solimp and condim govern their contacts with the hand.
+    """
+    body = spec.worldbody.add_body(name=name)
+    body.add_freejoint(name=name)
+    kw = {**OBJECT_CONTACT, "priority": 1, **contact_params(profile, float(obj.friction))}
     prim = obj.primitive
     if prim:
-        com = np.zeros(3)  # primitives are centred
+        from datagen.primitives import closed_form_volume
+
         kind = prim.get("type")
-        G = mujoco.mjtGeom
-        if kind == "box":
-            geom = dict(type=G.mjGEOM_BOX, size=[float(s) / 2 for s in prim["size"]])
-        elif kind == "sphere":
-            geom = dict(type=G.mjGEOM_SPHERE, size=[float(prim["radius"]), 0, 0])
-        elif kind == "cylinder":
-            geom = dict(type=G.mjGEOM_CYLINDER, size=[float(prim["radius"]), float(prim["height"]) / 2, 0])
-        elif kind == "ellipsoid":
-            geom = dict(type=G.mjGEOM_ELLIPSOID, size=[float(r) for r in prim["radii"]])
-        else:
+        if kind not in _PRIMITIVE_GEOMS:
             raise ItemError(f"physics: object {obj.name}: unknown primitive type {kind!r}")
-        if min(s for s in geom["size"] if s) <= 0:
+        geom_type, size_of = _PRIMITIVE_GEOMS[kind]
+        size = size_of(prim)
+        if min(s for s in size if s) <= 0:
             raise ItemError(f"physics: object {obj.name}: non-positive primitive size {prim}")
-        obody.add_geom(name="object0", density=obj.density, **geom, **obj_kw)
-    else:
-        parts = obj.parts
-        if not parts:
-            raise ItemError(f"physics: object {obj.name}: no primitive and no convex parts")
-        for k, pts in enumerate(parts):
-            _check_part(k, pts, obj.name)
-        mass, com, inertia = _mass_properties(obj, parts)
-        obody.explicitinertial = True
-        obody.mass = mass
-        obody.ipos = [0.0, 0.0, 0.0]
-        obody.fullinertia = [
-            inertia[0, 0],
-            inertia[1, 1],
-            inertia[2, 2],
-            inertia[0, 1],
-            inertia[0, 2],
-            inertia[1, 2],
-        ]
-        for k, pts in enumerate(parts):
-            # Body frame at the centre of mass: the part vertices are shifted by -com.
-            spec.add_mesh(name=f"part{k}", uservert=(pts - com).astype(np.float64).ravel().tolist())
-            obody.add_geom(
-                name=f"object{k}",
-                type=mujoco.mjtGeom.mjGEOM_MESH,
-                meshname=f"part{k}",
-                density=obj.density,
-                **obj_kw,
-            )
+        density = float(obj.mass) / closed_form_volume(prim) if obj.mass else obj.density
+        body.add_geom(name=f"{name}0", type=geom_type, size=size, density=density, **kw)
+        return np.zeros(3)  # primitives are centred
+    parts = obj.parts
+    if not parts:
+        raise ItemError(f"physics: object {obj.name}: no primitive and no convex parts")
+    for k, pts in enumerate(parts):
+        _check_part(k, pts, obj.name)
+    mass, com, inertia = _mass_properties(obj, parts)
+    body.explicitinertial = True
+    body.mass = mass
+    body.ipos = [0.0, 0.0, 0.0]
+    body.fullinertia = [
+        inertia[0, 0],
+        inertia[1, 1],
+        inertia[2, 2],
+        inertia[0, 1],
+        inertia[0, 2],
+        inertia[1, 2],
+    ]
+    for k, pts in enumerate(parts):
+        # Body frame at the centre of mass: the part vertices are shifted by -com.
+        _add_hull(spec, body, f"{name}{k}", (pts - com).astype(np.float64), **kw)
+    return np.asarray(com, np.float64)
+
+
+def build_model(
+    obj: ObjectSpec,
+    hand: HandSpec | None = None,
+    profile: PhysicsProfile | None = None,
+    *,
+    check_model: bool = True,
+) -> TrialModel:
+    """Compile the trial model of one object (see the module docstring for frames and bodies):
+    `model_spec` + `add_hand` + `add_object`.
+
+    `check_model`: also compile the pregrasp check's model (the whole finger hulls colliding);
+    the trials need it only where the object has no exact mesh to check against.
+    Raises `ItemError` (with the reason) when the object cannot be modelled: a degenerate convex
+    part, a non-positive volume, an unknown primitive, or any MuJoCo compile error.
+    """
+    hand = hand or HandSpec()
+    profile = profile or PhysicsProfile()
+    spec = model_spec(profile)
+    geoms = add_hand(spec, hand, profile, float(obj.friction))
+    com = add_object(spec, obj, profile)
     try:
         model = spec.compile()
-        # The pregrasp check's model: the whole finger hulls collide there instead of the cut ones
-        # (compiled apart: MuJoCo leaves geoms that collide with nothing out of its bounding volumes).
-        for geom in cut_geoms:
-            geom.contype = geom.conaffinity = 0
-        for geom in check_geoms:
-            geom.contype, geom.conaffinity = hand_kw["contype"], hand_kw["conaffinity"]
-        check_model = spec.compile()
+        check = None
+        if check_model:
+            set_check_geometry(geoms, True)
+            check = spec.compile()
     except Exception as exc:  # MuJoCo raises ValueError with its compiler message
         raise ItemError(f"physics: object {obj.name}: MuJoCo compile failed: {exc}") from exc
-    if prim and obj.mass:
-        for m in (model, check_model):
-            scale = float(obj.mass) / float(m.body_mass[m.body("object").id])
-            m.body_mass[m.body("object").id] *= scale
-            m.body_inertia[m.body("object").id] *= scale
 
-    gid = {name: [] for name in ("finger1", "finger2", "palm")}
+    gid: dict[str, list[int]] = {name: [] for name in ("finger1", "finger2", "palm")}
     for g in range(model.ngeom):
         body = model.body(model.geom_bodyid[g]).name
         if body in ("finger1", "finger2"):
             gid[body].append(g)
         elif body == "hand":
             gid["palm"].append(g)
-    object_geoms = np.flatnonzero(model.geom_bodyid == model.body("object").id)
+    object_id = model.body("object").id
 
     def span(bit: int) -> slice:
         below = CONTROL_SPEC & (bit - 1)
@@ -736,13 +837,13 @@ def build_model(
     nq, nv = model.nq, model.nv
     return TrialModel(
         model=model,
-        check_model=check_model,
+        check_model=check,
         hand=hand,
         profile=profile,
-        object_mass=float(model.body_subtreemass[model.body("object").id]),
-        center_mass=np.asarray(com, np.float64),
+        object_mass=float(model.body_mass[object_id]),
+        center_mass=com,
         hand_geoms={k: np.asarray(v, np.int64) for k, v in gid.items()},
-        object_geoms=object_geoms,
+        object_geoms=np.flatnonzero(model.geom_bodyid == object_id),
         control_spec=CONTROL_SPEC,
         ncontrol=mujoco.mj_stateSize(model, CONTROL_SPEC),
         nstate=mujoco.mj_stateSize(model, S.mjSTATE_FULLPHYSICS),

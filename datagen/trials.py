@@ -2,10 +2,12 @@
 
 A trial of grasp (p1, p2, a) on one object, all in the object frame (metres):
 
-1. Pregrasp: the open hand (opening min(w + margin, max)) at the grasp frame; any contact of the
-   gripper's meshes (the convex hulls of its parts, the geometry the grasp analysis checks) or
-   pads with the object deeper than `penetration_tol` flags ``pregrasp_collision`` and the trial
-   is not run.
+1. Pregrasp: the open hand (opening min(w + margin, max)) at the grasp frame. Where the object
+   has its exact mesh (mesh objects: the analysis mesh), the gripper's colliders are checked
+   against that mesh (`datagen.pregrasp`), as the grasp analysis judged the approach, never
+   against the approximate convex parts; exact primitives are checked in MuJoCo. Penetration
+   deeper than `penetration_tol` flags ``pregrasp_collision`` and the trial is not run; the
+   others start the dynamics from that pose.
 2. Close (gravity off): both fingers move inward at `close_speed` under force-limited actuators
    until both push with ≥ `force_threshold` · max force (then `close_settle` more), or until they
    are fully closed, or `close_timeout`.
@@ -16,11 +18,17 @@ A trial of grasp (p1, p2, a) on one object, all in the object frame (metres):
    ±`shake_rotation` about g through the fingertip centre, `shake_cycles` cycles at
    `shake_frequency` each, while a world-fixed `shake_load_g` · m · g pulls the object along +a
    (gravity, as if the hand had grasped top-down and lifted).
-5. Success: both fingers touch the object at the end, and the object moved less than
-   `max_linear` and `max_angular` relative to the hand over the whole trial, bounded as
-   closing + shaking motion (so the stored metrics reproduce the label). Closing motion counts:
-   an object that turns 40° while the pads close (a box pinched across its edges rotating until
-   a face lies flat) is not held at the tried contacts.
+5. Verdicts, both stored:
+
+   - ``in_hand``: at the end both fingers touch the object on their gripping (inner) sides, and
+     its motion relative to the hand after closing (through loads and shake) stayed below
+     `max_linear` and `max_angular`. How far the object turned while the pads closed does not
+     count: a box pinched across its edges that turns 40° until a face lies flat on the pads,
+     then holds, is in hand (the paper's reading, and a robot's).
+   - ``at_contacts``: in hand, and closing + after-closing motion stayed below the limits too:
+     the object was held at the tried contacts.
+
+   ``success`` is the verdict `success_rule` names (default ``in_hand``).
 
 How it is batched: the simulation's world frame is each trial's initial gripper frame, so every
 trial shares one control sequence (finger speeds, generalized loads, mocap pose) and differs only
@@ -52,20 +60,24 @@ from datagen.physics import (
     build_model,
     object_initial_pose,
 )
+from datagen.pregrasp import mesh_penetration
 
-__all__ = ["REASONS", "TrialProtocol", "run_trials"]
+__all__ = ["REASONS", "SUCCESS_RULES", "TrialProtocol", "run_trials"]
 
-# Per-trial outcome codes (`reason` array); 0 is success.
+# Per-trial outcome codes (`reason` array): 0 is held at the contacts (in hand and at contacts),
+# "turned" is in hand only; every other code is neither.
 REASONS = (
     "success",
     "pregrasp_collision",  # the open hand penetrates the object: not simulated
     "diverged",  # NaN, exploding velocity or a MuJoCo warning
     "closed_empty",  # the fingers closed fully: nothing between them
     "no_grasp",  # closing ended without both fingers on the object
-    "dropped",  # a finger lost the object during load/shake
-    "slipped",  # both fingers touch, but the object moved too much relative to the hand
+    "dropped",  # at the end a finger does not touch the object on its gripping side
+    "slipped",  # both fingers touch, but the object moved too much relative to the hand after closing
+    "turned",  # in hand, but closing + after-closing motion passes the limits: not at the contacts
 )
-R_SUCCESS, R_PREGRASP, R_DIVERGED, R_EMPTY, R_NO_GRASP, R_DROPPED, R_SLIPPED = range(len(REASONS))
+R_SUCCESS, R_PREGRASP, R_DIVERGED, R_EMPTY, R_NO_GRASP, R_DROPPED, R_SLIPPED, R_TURNED = range(len(REASONS))
+SUCCESS_RULES = ("in_hand", "at_contacts")
 
 
 @dataclass(frozen=True)
@@ -90,9 +102,16 @@ class TrialProtocol:
     shake_load_g: float = 1.0
     max_linear: float = 0.05
     max_angular: float = math.radians(15.0)
+    success_rule: str = "in_hand"  # which verdict is `success`: in_hand | at_contacts
     # m/s or rad/s. An object squeezed out of a 70 N pinch legitimately reaches ~10 m/s and
     # hundreds of rad/s; a numerical blow-up passes this within a few steps.
     velocity_limit: float = 1000.0
+
+    def __post_init__(self) -> None:
+        if self.success_rule not in SUCCESS_RULES:
+            raise ValueError(
+                f"TrialProtocol: success_rule {self.success_rule!r} is not one of {SUCCESS_RULES}"
+            )
 
     def as_dict(self) -> dict[str, Any]:
         d = asdict(self)
@@ -219,8 +238,11 @@ def _bad(tm: TrialModel, states: np.ndarray, protocol: TrialProtocol) -> np.ndar
 def _contacts(
     tm: TrialModel, data: mujoco.MjData, state: np.ndarray, tol: float, model: mujoco.MjModel | None = None
 ) -> tuple[bool, bool, float]:
-    """(finger1 touches, finger2 touches, deepest hand-object penetration in m) at one state.
+    """(finger1 grips, finger2 grips, deepest hand-object penetration in m) at one state.
 
+    A finger grips when it touches the object (distance ≤ `tol`) at a point on its gripping side:
+    in the hand frame, no farther from the closing plane than its pad's back face (a contact on
+    the finger's outside or beyond would not hold the object between the pads).
     `model`: `tm.model` (the dynamics' colliders, default) or `tm.check_model` (the gripper's
     whole meshes); `data` must belong to it.
     """
@@ -232,9 +254,15 @@ def _contacts(
         return False, False, 0.0
     geoms = data.contact.geom[:n]
     dist = data.contact.dist[:n]
-    close = dist <= tol
-    touch = [bool(np.any(close & np.isin(geoms, tm.hand_geoms[f]).any(1))) for f in ("finger1", "finger2")]
-    return touch[0], touch[1], float(max(0.0, -dist.min()))
+    # contact points in the hand frame: y is along the closing axis
+    hand = model.body("hand").id
+    y = (data.contact.pos[:n] - data.xpos[hand]) @ data.xmat[hand].reshape(3, 3)[:, 1]
+    reach = state[tm.qpos_adr + 7 : tm.qpos_adr + 9] + 2 * tm.hand.pad.half[1]
+    grips = []
+    for k, (finger, sign) in enumerate((("finger1", -1.0), ("finger2", 1.0))):
+        on_finger = np.isin(geoms, tm.hand_geoms[finger]).any(1)
+        grips.append(bool(np.any((dist <= tol) & on_finger & (sign * y <= reach[k]))))
+    return grips[0], grips[1], float(max(0.0, -dist.min()))
 
 
 def _initial_states(tm: TrialModel, frames: np.ndarray, openings: np.ndarray) -> np.ndarray:
@@ -339,25 +367,33 @@ def run_trials(
     """Run M grasp trials of one object; every output is an array [M].
 
     `obj`: an `ObjectSpec` or an `objects` shard item. `grasps` = (p1 [M,3], p2 [M,3], approach
-    [M,3]) in the object frame (m). Returns ``success`` bool, ``closing_linear`` /
-    ``closing_angular`` (object motion relative to the hand from the start to the end of closing,
-    m / rad), ``shaking_linear`` / ``shaking_angular`` (from the end of closing to the end of the
+    [M,3]) in the object frame (m). Returns ``success`` bool (the verdict
+    `TrialProtocol.success_rule` names), ``in_hand`` and ``at_contacts`` bool (both verdicts, see
+    the module docstring), ``closing_linear`` / ``closing_angular`` (object motion relative to the
+    hand from the start to the end of closing, m / rad: the closing rotation),
+    ``shaking_linear`` / ``shaking_angular`` (the largest from the end of closing through the
     shake), ``pregrasp_collision`` bool, ``diverged`` bool, ``reason`` uint8 (index into
     `REASONS`), ``closing_time`` (s, length of the closing phase), ``failure_time`` (s after
-    closing at which the object first moved beyond the limits; NaN if never; loads occupy
-    [0, 6·load_time), the shake follows), ``penetration`` (m, deepest hand-object contact at the
-    end of closing or of the trial). Quantities not simulated are NaN. Raises `ItemError` if the
-    object cannot be modelled; a diverged trial is flagged, never raised.
+    closing at which the object first moved beyond the limits as the success rule counts motion;
+    NaN if never; loads occupy [0, 6·load_time), the shake follows), ``penetration`` (m, deepest
+    hand-object contact: of the open hand where it was checked against the exact mesh, else at
+    the end of closing or of the trial). Quantities not simulated are NaN. Raises `ItemError` if
+    the object cannot be modelled; a diverged trial is flagged, never raised.
     """
     if not isinstance(obj, ObjectSpec):
         obj = ObjectSpec.from_item(obj)
     profile = profile or PhysicsProfile()
     protocol = protocol or TrialProtocol()
-    tm = build_model(obj, hand, profile)
+    exact_mesh = (
+        not obj.primitive and obj.vertices is not None and obj.faces is not None and len(obj.faces) > 0
+    )
+    tm = build_model(obj, hand, profile, check_model=not exact_mesh)
     p1, p2, approach = (np.atleast_2d(np.asarray(a, np.float64)) for a in grasps)
     n_trials = len(p1)
     out = {
         "success": np.zeros(n_trials, bool),
+        "in_hand": np.zeros(n_trials, bool),
+        "at_contacts": np.zeros(n_trials, bool),
         "closing_linear": np.full(n_trials, np.nan),
         "closing_angular": np.full(n_trials, np.nan),
         "shaking_linear": np.full(n_trials, np.nan),
@@ -374,16 +410,19 @@ def run_trials(
     m = tm.model
     dt = m.opt.timestep
     frames = grasp_frame(p1, p2, approach)
-    widths = np.linalg.norm(p2 - p1, axis=1)
-    x0 = _initial_states(tm, frames, tm.hand.opening(widths))
+    openings = tm.hand.opening(np.linalg.norm(p2 - p1, axis=1))
+    x0 = _initial_states(tm, frames, openings)
     data = [mujoco.MjData(m) for _ in range(max(1, threads))]
 
-    # 1. pregrasp penetration against the gripper's meshes, one mj_fwdPosition per trial
-    check = mujoco.MjData(tm.check_model)
-    for i in range(n_trials):
-        depth = _contacts(tm, check, x0[i], 0.0, tm.check_model)[2]
-        if depth > protocol.penetration_tol:
-            out["pregrasp_collision"][i] = True
+    # 1. pregrasp penetration: against the exact mesh where there is one, else (exact primitives,
+    # parts without a mesh) against the MuJoCo geoms, one mj_fwdPosition per trial
+    if exact_mesh:
+        depth = mesh_penetration(tm.hand, obj.vertices, obj.faces, frames, openings)
+        out["penetration"][:] = depth
+    else:
+        check = mujoco.MjData(tm.check_model)
+        depth = np.array([_contacts(tm, check, x0[i], 0.0, tm.check_model)[2] for i in range(n_trials)])
+    out["pregrasp_collision"][:] = depth > protocol.penetration_tol
     out["reason"][out["pregrasp_collision"]] = R_PREGRASP
 
     u_a, u_b, n_settle = _schedules(tm, protocol)
@@ -416,12 +455,13 @@ def run_trials(
                     out["reason"][i] = R_EMPTY
                     continue
                 t1, t2, depth = _contacts(tm, data[0], st, 0.0)
-                out["penetration"][i] = depth
+                out["penetration"][i] = np.fmax(out["penetration"][i], depth)
                 if not (t1 and t2):
                     out["reason"][i] = R_NO_GRASP
 
         # 3-4. load and shake, for the trials holding the object
         todo = np.flatnonzero((out["reason"] == R_SUCCESS) & np.isfinite(x_mid[:, 0]))
+        in_hand_rule = protocol.success_rule == "in_hand"
         for lo in range(0, len(todo), chunk):
             idx = todo[lo : lo + chunk]
             x = x_mid[idx].copy()
@@ -429,11 +469,16 @@ def run_trials(
             st = roll(x, u_b)
             bad = _bad(tm, st, protocol).any(-1) | (np.abs(st[:, -1, 0] - n_b * dt) > 0.5 * dt)
             mid_rel = _relative(tm, x_mid[idx])
-            path = _relative(tm, st)  # [n, nB, ...]: the motion at every step, for `failure_time`
+            path = _relative(tm, st)  # [n, nB, ...]: the motion at every step
             lin_t, ang_t = _motion((mid_rel[0][:, None], mid_rel[1][:, None]), path)
-            lin, ang = lin_t[:, -1], ang_t[:, -1]
-            over = (out["closing_linear"][idx, None] + lin_t >= protocol.max_linear) | (
-                out["closing_angular"][idx, None] + ang_t >= protocol.max_angular
+            lin, ang = np.nanmax(lin_t, axis=1), np.nanmax(ang_t, axis=1)
+            closing = (
+                np.zeros((len(idx), 2))
+                if in_hand_rule
+                else np.c_[out["closing_linear"][idx], out["closing_angular"][idx]]
+            )
+            over = (closing[:, :1] + lin_t >= protocol.max_linear) | (
+                closing[:, 1:] + ang_t >= protocol.max_angular
             )
             for j, i in enumerate(idx):
                 if bad[j]:
@@ -447,11 +492,15 @@ def run_trials(
                 out["penetration"][i] = max(out["penetration"][i], depth)
                 if not (t1 and t2):
                     out["reason"][i] = R_DROPPED
+                elif lin[j] >= protocol.max_linear or ang[j] >= protocol.max_angular:
+                    out["reason"][i] = R_SLIPPED
                 elif (
                     out["closing_linear"][i] + lin[j] >= protocol.max_linear
                     or out["closing_angular"][i] + ang[j] >= protocol.max_angular
                 ):
-                    out["reason"][i] = R_SLIPPED
-                else:
-                    out["success"][i] = True
+                    out["reason"][i] = R_TURNED
+    simulated = np.isfinite(out["shaking_linear"])
+    out["in_hand"] = simulated & np.isin(out["reason"], [R_SUCCESS, R_TURNED])
+    out["at_contacts"] = simulated & (out["reason"] == R_SUCCESS)
+    out["success"] = out[protocol.success_rule].copy()
     return out
