@@ -125,8 +125,15 @@ def validate_stats(record: Record) -> list[str]:
     groups = _groups(record)
     fraction = record.manifest["validate"]["negative_fraction"]
     table: dict[tuple[str, str], np.ndarray] = defaultdict(lambda: np.zeros(4, int))
+    verdicts = np.zeros(4, int)  # trials, in hand, at contacts, pregrasp collisions
+    turned: list[np.ndarray] = []
     for key, item in iter_items(record, "validate"):
         ds = item["datasets"]
+        verdicts += [
+            len(ds["pair"]),
+            *(ds[k].sum() for k in ("in_hand", "at_contacts", "pregrasp_collision")),
+        ]
+        turned.append(ds["closing_angular"][ds["in_hand"]])
         pairs, first = np.unique(ds["pair"], return_index=True)
         num_pairs = int(pairs[-1]) + 1 if len(pairs) else 0
         valid = physics_verdict(num_pairs, ds["pair"], ds["success"], "all")[pairs] == VALID
@@ -138,7 +145,16 @@ def validate_stats(record: Record) -> list[str]:
             (valid & ~analytic).sum(),
         ]
     total = sum(table.values(), np.zeros(4, int))
-    lines = ["validate: physics-valid pairs (all tried approaches held)"]
+    rule = record.manifest["validate"]["success_rule"]
+    trials, in_hand, at_contacts, pregrasp = verdicts
+    rates = f"in hand {_rate(in_hand, trials)}, at contacts {_rate(at_contacts, trials)}"
+    lines = [f"validate: {trials} trials, {rates}"]
+    closing = np.concatenate(turned) if turned else np.zeros(0)
+    if len(closing):
+        deg = np.degrees(np.percentile(closing, [50, 90]))
+        lines.append(f"  closing rotation of trials in hand: median {deg[0]:.1f}°, p90 {deg[1]:.1f}°")
+    lines.append(f"  pregrasp collisions: {pregrasp}; physics label (success_rule): {rule}")
+    lines.append("  physics-valid pairs (all tried approaches held):")
     lines.append(f"  {'set / family':32s} {'positives':>9s} {'valid':>7s} {'negatives':>9s} {'valid':>7s}")
     for (set_name, family), (npos, vpos, nneg, vneg) in sorted(table.items()):
         lines.append(

@@ -3,7 +3,9 @@
 Which (pair, approach) to try is a policy of the manifest: every analytic positive (or a uniform
 draw of `max_positives` of them) at up to K free approaches spread evenly around g, plus a
 `negative_fraction` draw of the analytic negatives that have a free approach, so the analytic
-label's precision and recall can be measured against physics.
+label's precision and recall can be measured against physics. Each trial stores both verdicts
+(`in_hand`, `at_contacts`) and its outcome code; `success` is the one `success_rule` names
+(schemas/validated.v2.json).
 """
 
 from __future__ import annotations
@@ -34,7 +36,7 @@ def physics_profile(params: dict[str, Any]) -> PhysicsProfile:
 def trial_protocol(params: dict[str, Any]) -> TrialProtocol:
     protocol = dict(params["protocol"])
     protocol["load_axes"] = tuple(protocol["load_axes"])
-    return TrialProtocol(**protocol)
+    return TrialProtocol(**protocol, success_rule=params["success_rule"])
 
 
 def spread(indices: np.ndarray, k: int) -> np.ndarray:
@@ -91,13 +93,19 @@ def process(work: WorkItem, ctx: ItemContext) -> Item:
         "approach": approach,
         "analytic_label": grasps["label"][pair],
         "success": result["success"],
+        "in_hand": result["in_hand"],
+        "at_contacts": result["at_contacts"],
+        "reason": result["reason"],
         "pregrasp_collision": result["pregrasp_collision"],
         "diverged": result["diverged"],
         **{name: result[name].astype(np.float32) for name in _METRICS},
     }
     return {
         "datasets": datasets,
-        "attrs": {"num_trials": len(pair), "num_success": int(result["success"].sum())},
+        "attrs": {
+            "num_trials": len(pair),
+            **{f"num_{name}": int(result[name].sum()) for name in ("success", "in_hand", "at_contacts")},
+        },
     }
 
 
@@ -115,7 +123,7 @@ def shard_attrs(manifest: dict[str, Any]) -> dict[str, Any]:
     params = manifest["validate"]
     return {
         "physics_profile": physics_profile(params).to_json(),
-        "trial_protocol": json.dumps(asdict(trial_protocol(params)), sort_keys=True),
+        "trial_protocol": json.dumps(trial_protocol(params).as_dict(), sort_keys=True),
         "hand": json.dumps(asdict(_hand(manifest)), sort_keys=True),
     }
 
@@ -124,7 +132,7 @@ STAGE = Stage(
     name="validate",
     directory="validated",
     schema="datagen.validated",
-    schema_version=1,
+    schema_version=2,
     group="objects",
     inputs=("objects", "analyze"),
     plan=plan,

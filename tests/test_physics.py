@@ -7,16 +7,18 @@ import json
 import math
 from dataclasses import asdict
 
+import fcl
 import mujoco
 import numpy as np
 import pytest
 import trimesh
 
 from datagen.antipodal import analyze_mesh
-from datagen.approach import approach_vectors
+from datagen.approach import approach_vectors, bvh_model
 from datagen.errors import ItemError
 from datagen.gripper import Gripper, grasp_frame, load_gripper
 from datagen.physics import PAD_TOLERANCE, HandSpec, ObjectSpec, PhysicsProfile, build_model, hand_spec
+from datagen.pregrasp import mesh_penetration
 from datagen.primitives import primitive_mesh
 from datagen.trials import REASONS, TrialProtocol, _initial_states, run_trials
 
@@ -302,3 +304,128 @@ def test_deep_analysis_collisions_are_flagged() -> None:
 def test_profile_round_trip():
     p = PhysicsProfile(cone="elliptic", impratio=10.0)
     assert PhysicsProfile.from_dict(p.as_dict()) == p
+
+
+def test_box_turning_while_closing_is_in_hand_not_at_contacts():
+    # A 30 x 30 x 40 mm box pinched across two opposite vertical edges, g 40° off the x faces'
+    # normal: the flat pads meet two corners whose squeeze forces form a couple of arm/width =
+    # tan(45° - 40°) = 0.087 > μ = 0.05, so (Coulomb) the corners slide and the box turns 40°
+    # until its x faces lie flat on the pads, then holds.
+    box = ObjectSpec.from_primitive({"type": "box", "size": [0.03, 0.03, 0.04]}, friction=0.05)
+    t = math.radians(40.0)
+    p2 = np.array([math.cos(t), math.sin(t), 0.0]) * 0.015 / math.cos(t)
+    r = run_trials(box, grasp(-p2, p2, [0, 0, -1]))
+    assert math.degrees(r["closing_angular"][0]) == pytest.approx(40.0, abs=3.0)
+    assert r["shaking_angular"][0] < math.radians(5) and r["shaking_linear"][0] < 0.005
+    assert r["in_hand"][0] and not r["at_contacts"][0] and reason(r) == "turned"
+    assert r["success"][0]  # the default rule is in_hand
+    strict = run_trials(box, grasp(-p2, p2, [0, 0, -1]), protocol=TrialProtocol(success_rule="at_contacts"))
+    assert not strict["success"][0] and strict["in_hand"][0]
+
+
+def test_mass_override_of_a_primitive_is_simulated_with_that_mass():
+    # ObjectSpec(mass=m) of a primitive: every constant MuJoCo derives from the mass follows it
+    # (it used to rescale body_mass after compiling: a 0.1 kg 5 cm cube was loaded as 0.01875 kg)
+    cube = {"type": "box", "size": [0.05, 0.05, 0.05]}
+    override = build_model(ObjectSpec(primitive=cube, mass=0.1))
+    by_density = build_model(ObjectSpec.from_primitive(cube, density=0.1 / 0.05**3))
+    assert override.object_mass == pytest.approx(0.1, rel=1e-9)
+    for name in ("body_mass", "body_subtreemass", "body_inertia", "body_invweight0", "dof_invweight0"):
+        np.testing.assert_allclose(
+            getattr(override.model, name), getattr(by_density.model, name), err_msg=name
+        )
+    faces = grasp([-0.025, 0.0, 0.0], [0.025, 0.0, 0.0], [0.0, -1.0, 0.0])
+    # μ 0.005: the pads' friction bound 2 · 70 N · μ = 0.7 N is 0.71× the 0.1 kg cube's weight
+    slippery = run_trials(ObjectSpec(primitive=cube, mass=0.1, friction=0.005), faces)
+    assert not slippery["success"][0] and reason(slippery) in ("dropped", "slipped")
+    # 20 kg: 196 N of weight against 140 N of friction, a failure, not a divergence
+    heavy = run_trials(ObjectSpec(primitive=cube, mass=20.0), faces)
+    assert not heavy["diverged"][0] and not heavy["success"][0], reason(heavy)
+
+
+def _cup() -> trimesh.Trimesh:
+    """A cup 60 x 60 x 50 mm (x, y, z), walls and bottom 5 mm, open at z = 50 mm."""
+    outer = trimesh.creation.box((0.06, 0.06, 0.05))
+    outer.apply_translation((0, 0, 0.025))
+    cavity = trimesh.creation.box((0.05, 0.05, 0.05))
+    cavity.apply_translation((0, 0, 0.03))
+    return trimesh.boolean.difference([outer, cavity], engine="manifold")
+
+
+def _cup_walls() -> list[np.ndarray]:
+    """The cup's exact convex parts: bottom and four walls (box corners)."""
+    boxes = [((0, 0, 0.0025), (0.06, 0.06, 0.005))]
+    boxes += [((s * 0.0275, 0, 0.0275), (0.005, 0.06, 0.045)) for s in (-1, 1)]
+    boxes += [((0, s * 0.0275, 0.0275), (0.05, 0.005, 0.045)) for s in (-1, 1)]
+    return [
+        trimesh.creation.box(size, trimesh.transformations.translation_matrix(c)).vertices
+        for c, size in boxes
+    ]
+
+
+def test_pregrasp_is_judged_against_the_exact_mesh() -> None:
+    # Pinch the cup's +x wall from above, finger 1 inside the cavity; slide the grasp along y
+    # until that finger's side clears the cavity's +y wall by 0.5 mm (python-fcl distance).
+    cup = _cup()
+    hand = HandSpec()
+    finger = trimesh.convex.convex_hull(hand.finger_hulls[0].array())
+    flip = np.diag([-1.0, -1.0, 1.0, 1.0])  # finger 1 is finger 2 turned 180° about z
+    cup_fcl = fcl.CollisionObject(bvh_model(cup.vertices, cup.faces), fcl.Transform())
+
+    def grasp_at(y: float):
+        return grasp([0.025, y, 0.035], [0.03, y, 0.035], [0, 0, -1])
+
+    def clearance(y: float) -> float:
+        frame = grasp_frame(*grasp_at(y))[0]
+        pose = frame @ trimesh.transformations.translation_matrix((0, -hand.opening(0.005) / 2, 0)) @ flip
+        hull = fcl.CollisionObject(
+            bvh_model(finger.vertices, finger.faces), fcl.Transform(pose[:3, :3], pose[:3, 3])
+        )
+        return fcl.distance(hull, cup_fcl, fcl.DistanceRequest(), fcl.DistanceResult())
+
+    lo, hi = 0.0, 0.02  # clearance(lo) > 0.5 mm > clearance(hi)
+    for _ in range(40):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if clearance(mid) > 5e-4 else (lo, mid)
+    y = lo
+    assert clearance(y) == pytest.approx(5e-4, abs=1e-6)
+    walls = _cup_walls()
+    exact = ObjectSpec.from_parts(walls, vertices=cup.vertices, faces=cup.faces)
+    frames = grasp_frame(*grasp_at(y))
+    assert mesh_penetration(hand, cup.vertices, cup.faces, frames, hand.opening([0.005]))[0] == 0.0
+    r = run_trials(exact, grasp_at(y), protocol=SHORT)
+    assert not r["pregrasp_collision"][0] and not r["diverged"][0], reason(r)
+    # judged against convex parts with a phantom layer (here: the cup's hull, filling the cavity,
+    # as an inflating decomposition does in part) the same grasp would be a collision
+    hull_only = ObjectSpec.from_parts([cup.convex_hull.vertices])
+    assert run_trials(hull_only, grasp_at(y), protocol=SHORT)["pregrasp_collision"][0]
+    # 2 mm further the finger is 1.5 mm inside the real wall: flagged (tolerance 1 mm)
+    deeper = grasp_frame(*grasp_at(y + 0.002))
+    depth = mesh_penetration(hand, cup.vertices, cup.faces, deeper, hand.opening([0.005]))[0]
+    assert depth == pytest.approx(1.5e-3, abs=2e-4)
+    assert run_trials(exact, grasp_at(y + 0.002))["pregrasp_collision"][0]
+
+
+def _offset_pinch(offset: float, along: str, r: float = 0.02, h: float = 0.1):
+    """A cylinder pinch whose contact line lies `offset` (m) off the pad centre: along the finger's
+    side (``"x"``: axis along the approach, e 15 mm below the top) or towards its tip (``"tip"``:
+    axis across the approach)."""
+    half = math.sqrt(r * r - offset * offset)
+    if along == "tip":
+        return [-half, offset, 0.0], [half, offset, 0.0], [0.0, -1.0, 0.0]
+    z = h / 2 - 0.015
+    return [-half, offset, z], [half, offset, z], [0.0, 0.0, -1.0]
+
+
+def test_pad_rim_holds_less_than_its_centre():
+    # success falls as the contact line moves from the pad's centre to its rim and past it
+    cylinder = ObjectSpec.from_primitive({"type": "cylinder", "radius": 0.02, "height": 0.1})
+    offsets = [0.0, 0.003, 0.006, 0.009, 0.012]
+    rows = [_offset_pinch(d, along) for along in ("x", "tip") for d in offsets]
+    p1, p2, a = (np.array(x, float) for x in zip(*rows, strict=True))
+    held = run_trials(cylinder, (p1, p2, a))["success"].reshape(2, len(offsets))
+    assert held[:, :2].all() and not held[:, -1].any(), held
+    assert (np.diff(held.astype(int), axis=1) <= 0).all(), held  # monotone
+    # sharp box pads (rim radius 0) hold the side offsets up to 9 mm: the rim is what drops them
+    sharp = run_trials(cylinder, (p1[:4], p2[:4], a[:4]), PhysicsProfile(pad_rim_radius=0.0))["success"]
+    assert sharp.all() and not held[0, 2:4].all()
