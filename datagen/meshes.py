@@ -14,6 +14,8 @@ import contextlib
 import math
 import os
 import sys
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -24,14 +26,21 @@ from datagen.manifest import canonical_json
 
 __all__ = [
     "BODY_WELD_GAP",
+    "COACD_THRESHOLD",
     "CONVEX_TOLERANCE",
+    "DECOMPOSITIONS",
+    "Decomposition",
+    "MAX_REPAIR_FRACTION",
     "HOLE_FRACTION",
     "MAX_INPUT_FACES",
     "MAX_REMESHED_FACES",
     "MIN_EXTENT",
     "MIN_VOLUME",
     "SUPPORTED_SUFFIXES",
+    "Repair",
     "convex_parts",
+    "decompose",
+    "decomposition_fidelity",
     "load_mesh",
     "object_record",
     "sorted_extents",
@@ -186,6 +195,13 @@ def _thinness(mesh: trimesh.Trimesh) -> float:
     return float(min(pca, mesh.extents.min()))
 
 
+def _boundary_edges(mesh: trimesh.Trimesh) -> np.ndarray:
+    """Directed boundary edges [B,2] (used by one face), in their face's winding."""
+    edges = mesh.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    _, inverse, counts = np.unique(np.sort(edges, axis=1), axis=0, return_inverse=True, return_counts=True)
+    return edges[counts[inverse.ravel()] == 1]
+
+
 def _cap_holes(mesh: trimesh.Trimesh, max_perimeter: float) -> trimesh.Trimesh:
     """Close each simple boundary loop whose perimeter is ≤ ``max_perimeter`` with a centroid fan.
 
@@ -193,9 +209,7 @@ def _cap_holes(mesh: trimesh.Trimesh, max_perimeter: float) -> trimesh.Trimesh:
     other way round so it agrees with its neighbours. Larger openings are left alone: capping
     them would silently turn an open object (a bowl, a box without a lid) into a different one.
     """
-    edges = mesh.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)  # directed, in face winding
-    _, inverse, counts = np.unique(np.sort(edges, axis=1), axis=0, return_inverse=True, return_counts=True)
-    boundary = edges[counts[inverse.ravel()] == 1]
+    boundary = _boundary_edges(mesh)
     if len(boundary) == 0:
         return mesh
     starts, ends = boundary[:, 0], boundary[:, 1]
@@ -229,21 +243,59 @@ def _cap_holes(mesh: trimesh.Trimesh, max_perimeter: float) -> trimesh.Trimesh:
     return trimesh.Trimesh(np.concatenate(vertices), np.concatenate(new_faces), process=False)
 
 
+@dataclass(frozen=True)
+class Repair:
+    """What closing a mesh filled: `holes` (connected groups of boundary edges) and `volume` (m³),
+    the sum of the convex hull volumes of their boundaries: any fill of a hole lies in its
+    boundary's hull (a planar hole: 0), so two fills of it differ by at most that volume. A box
+    missing two triangles that share an edge is filled either way round; the wrong diagonal
+    cuts off a corner of exactly that hull's volume."""
+
+    holes: int = 0
+    volume: float = 0.0
+
+    def __add__(self, other: Repair) -> Repair:
+        return Repair(self.holes + other.holes, self.volume + other.volume)
+
+
+def _hole_repair(mesh: trimesh.Trimesh) -> Repair:
+    """The `Repair` of filling every boundary of `mesh` (see `Repair`)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    boundary = _boundary_edges(mesh)
+    if len(boundary) == 0:
+        return Repair()
+    used, local = np.unique(boundary, return_inverse=True)
+    local = local.reshape(-1, 2)
+    graph = coo_matrix((np.ones(len(local)), (local[:, 0], local[:, 1])), shape=(len(used), len(used)))
+    n, label = connected_components(graph, directed=False)
+    volume = 0.0
+    for k in range(n):
+        hull = _hull(mesh.vertices[used[label == k]])
+        volume += 0.0 if hull is None else _hull_volume(hull)
+    return Repair(n, volume)
+
+
 #: Separate bodies closer than this (m) are welded by `_merge_bodies`.
 BODY_WELD_GAP = 1e-5
 
 #: Holes with a perimeter up to this fraction of the bounding-box diagonal are capped.
 HOLE_FRACTION = 0.5
 
+#: Default `prepare_mesh` tolerance: hole fills that could change the volume by more fail.
+MAX_REPAIR_FRACTION = 0.01
 
-def _close(mesh: trimesh.Trimesh, source: str) -> trimesh.Trimesh:
-    """Make the mesh watertight with outward normals, or raise ItemError."""
+
+def _close(mesh: trimesh.Trimesh, source: str) -> tuple[trimesh.Trimesh, Repair]:
+    """Make the mesh watertight with outward normals, or raise ItemError; and what was filled."""
     if not mesh.is_watertight:
         # cracks from text-format rounding: weld vertices closer than 1 µm
         mesh.merge_vertices(digits_vertex=6)
         mesh.update_faces(mesh.nondegenerate_faces())
         mesh.update_faces(mesh.unique_faces())
         mesh.remove_unreferenced_vertices()
+    repair = Repair() if mesh.is_watertight else _hole_repair(mesh)
     if not mesh.is_watertight:
         trimesh.repair.fill_holes(mesh)  # triangle and quad holes only
     if not mesh.is_watertight:
@@ -259,7 +311,7 @@ def _close(mesh: trimesh.Trimesh, source: str) -> trimesh.Trimesh:
     trimesh.repair.fix_inversion(mesh, multibody=True)
     if not mesh.is_winding_consistent:
         raise ItemError(f"{source}: inconsistent face winding that repair could not fix")
-    return mesh
+    return mesh, repair
 
 
 def _merge_bodies(mesh: trimesh.Trimesh, source: str) -> trimesh.Trimesh:
@@ -294,20 +346,22 @@ def _merge_bodies(mesh: trimesh.Trimesh, source: str) -> trimesh.Trimesh:
 
 def _close_parts(
     vertices: np.ndarray, faces: np.ndarray, offsets: np.ndarray, source: str
-) -> trimesh.Trimesh:
+) -> tuple[trimesh.Trimesh, Repair]:
     """Close every part (faces[offsets[k]:offsets[k+1]]) separately and unite them."""
-    parts = []
+    parts, repair = [], Repair()
     for k, (a, b) in enumerate(zip(offsets[:-1], offsets[1:], strict=True)):
         part = _clean(vertices, faces[a:b])
         part.remove_unreferenced_vertices()
         if len(part.faces) == 0:
             continue
         try:
-            parts.append(_close(part, f"{source} (part {k})"))
+            closed, filled = _close(part, f"{source} (part {k})")
         except ItemError as exc:
             raise ItemError(f"{exc}; closing the {len(offsets) - 1} parts one by one failed too") from None
+        parts.append(closed)
+        repair += filled
     whole = trimesh.util.concatenate(parts)
-    return _merge_bodies(whole, source) if len(parts) > 1 else whole
+    return (_merge_bodies(whole, source) if len(parts) > 1 else whole), repair
 
 
 def prepare_mesh(
@@ -319,6 +373,7 @@ def prepare_mesh(
     max_faces: int,
     max_input_faces: int = MAX_INPUT_FACES,
     max_remeshed_faces: int = MAX_REMESHED_FACES,
+    max_repair_fraction: float = MAX_REPAIR_FRACTION,
 ) -> trimesh.Trimesh:
     """Scale to metres, clean, decimate, close and remesh a mesh for analysis.
 
@@ -329,10 +384,15 @@ def prepare_mesh(
     diagonal; fix winding and inversion) or raise; union the bodies (manifold3d); if welding made
     touching file parts non-manifold, close each part (``metadata["part_offsets"]``) alone and
     unite them; refuse zero volume (< `MIN_VOLUME`); bisect edges until all are ≤ ``max_edge``
-    (m). The mesh frame is kept (not centred). Returns a watertight mesh with outward normals.
+    (m). The mesh frame is kept (not centred). Returns a watertight mesh with outward normals;
+    its ``metadata["repair"]`` is the `Repair` that closing it took and, where edges were
+    bisected, ``metadata["surface"]`` the closed surface before (the same surface with fewer
+    faces: what the convex decomposition works on).
 
     ``max_input_faces``: inputs with more faces are refused (memory and time).
     ``max_remeshed_faces``: refuse when remeshing at ``max_edge`` would exceed this many faces.
+    ``max_repair_fraction``: refuse a mesh whose hole fills could change its volume by more than
+    this fraction (`Repair.volume` / volume): a repair that guesses the shape.
     """
     if not (math.isfinite(scale) and scale > 0):
         raise ItemError(f"{source}: scale must be a positive number, got {scale}")
@@ -362,16 +422,25 @@ def prepare_mesh(
         raise ItemError(f"{source}: flat mesh, smallest extent {thin:.3g} m < {MIN_EXTENT} m")
 
     try:
-        mesh = _merge_bodies(_close(mesh, source), source)
+        closed, repair = _close(mesh, source)
+        mesh = _merge_bodies(closed, source)
     except ItemError:
         if offsets is None or len(offsets) < 3:
             raise
         # Pieces that touch along edges (random_urdfs, V-HACD outputs) become non-manifold once
         # welded together: close each file part on its own, then take the union.
-        mesh = _close_parts(vertices, faces, offsets, source)
+        mesh, repair = _close_parts(vertices, faces, offsets, source)
     volume = float(mesh.volume)
     if abs(volume) < MIN_VOLUME:
         raise ItemError(f"{source}: zero volume ({volume:.3g} m³ < {MIN_VOLUME} m³)")
+    if repair.volume > max_repair_fraction * volume:
+        raise ItemError(
+            f"{source}: closing {repair.holes} hole(s) could change the volume by "
+            f"{repair.volume / volume:.1%} ({repair.volume:.3g} of {volume:.3g} m³; the fill is a guess "
+            f"of the missing surface), more than max_repair_fraction={max_repair_fraction:g}: "
+            "fix the mesh or raise the tolerance"
+        )
+    surface = mesh  # the decomposition's input: this surface, before its edges are bisected
 
     # the fewest faces any remeshing can give: every triangle at most equilateral of side max_edge
     least = mesh.area / (math.sqrt(3.0) / 4.0 * max_edge**2)
@@ -392,6 +461,9 @@ def prepare_mesh(
         mesh = trimesh.Trimesh(v, f, process=False)
     if not (mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0):
         raise ItemError(f"{source}: remeshing broke the surface (bug or pathological input)")
+    mesh.metadata["repair"] = repair
+    if surface is not mesh:
+        mesh.metadata["surface"] = surface
     return mesh
 
 
@@ -504,7 +576,7 @@ def _merge_to(parts: list[np.ndarray], max_hulls: int) -> list[np.ndarray]:
     return parts
 
 
-def convex_parts(
+def vhacd_parts(
     mesh: trimesh.Trimesh,
     *,
     resolution: int = 100_000,
@@ -512,14 +584,14 @@ def convex_parts(
     work_dir: Path,
     source: str = "",
 ) -> list[np.ndarray]:
-    """Convex decomposition for physics: a list of hull vertex arrays [Ki, 3] float32 (mesh frame).
+    """V-HACD 2 through ``pybullet.vhacd`` (needs no physics client) with ``resolution`` voxels:
+    hull vertex arrays [Ki, 3] float32 (mesh frame).
 
-    A convex mesh (volume within `CONVEX_TOLERANCE` of its hull's) is its own single part.
-    Otherwise V-HACD 2 through ``pybullet.vhacd`` (needs no physics client) with ``resolution``
-    voxels; pybullet's V-HACD has no hull-count option, so its clipping depth is limited to
-    ceil(log2(max_hulls)) (each stage at most doubles the parts) and any excess is merged.
-    Each hull is clipped to the mesh's convex hull (V-HACD's voxels overshoot the surface).
-    Input, output and the V-HACD log are written to ``work_dir``.
+    pybullet's V-HACD has no hull-count option, so its clipping depth is limited to
+    ceil(log2(max_hulls)) (each stage at most doubles the parts) and any excess is merged. Each
+    hull is clipped to the mesh's convex hull (V-HACD's voxels overshoot the surface). Input,
+    output and the V-HACD log are written to ``work_dir``. Voxels inflate concave shapes: a
+    layer over the surface (docs/calibration.md), so `coacd_parts` is the default.
     """
     import pybullet
 
@@ -529,9 +601,6 @@ def convex_parts(
     if not 10_000 <= resolution <= 16_000_000:
         raise ValueError(f"V-HACD resolution must be in [10000, 16000000], got {resolution}")
     hull = mesh.convex_hull
-    if hull.volume - mesh.volume <= CONVEX_TOLERANCE * hull.volume or max_hulls == 1:
-        return [np.asarray(hull.vertices, dtype=np.float32)]
-
     work_dir = Path(work_dir)
     work_dir.mkdir(parents=True, exist_ok=True)
     src, dst = work_dir / "vhacd_input.obj", work_dir / "vhacd_output.obj"
@@ -552,6 +621,186 @@ def convex_parts(
         raise ItemError(f"{name}: V-HACD produced no usable convex hull (log in {work_dir})")
     parts = _merge_to(parts, max_hulls)
     return [np.asarray(p, dtype=np.float32) for p in parts]
+
+
+#: Default CoACD concavity threshold (its unit: the mesh's bounding-box diagonal). On the
+#: household set 0.025 keeps every object within phantom ≤ 5 %, p90 deviation ≤ 0.5 mm
+#: (docs/calibration.md); 0.03 lets the mug's and the bunny's p90 pass 0.5 mm.
+COACD_THRESHOLD = 0.025
+# CoACD's search, fixed: its voxel preprocessing off (the surface is already closed and manifold;
+# the default 50-voxel remesh rounds it by millimetres), 30 MCTS iterations of 10 nodes and 1000
+# Hausdorff samples (its defaults 150 / 20 / 2000 cost 2-4x as long for the same fidelity on the
+# household set), seed 0 (deterministic; CoACD runs on one thread).
+_COACD_SEARCH = {
+    "preprocess_mode": "off",
+    "mcts_iterations": 30,
+    "mcts_nodes": 10,
+    "resolution": 1000,
+    "seed": 0,
+}
+
+
+def coacd_parts(
+    mesh: trimesh.Trimesh, *, threshold: float = COACD_THRESHOLD, max_parts: int = 0, source: str = ""
+) -> list[np.ndarray]:
+    """CoACD (collision-aware approximate convex decomposition, Wei et al. 2022): hull vertex
+    arrays [Ki, 3] float32 (mesh frame) of parts cut from the mesh itself, so they hug its
+    surface: each part's concavity stays below `threshold` × the bounding-box diagonal.
+    `max_parts` > 0: CoACD merges its parts down to that many (0: as many as the threshold takes).
+    """
+    import coacd
+
+    if not 0 < threshold <= 1:
+        raise ValueError(f"CoACD threshold must be in (0, 1], got {threshold}")
+    coacd.set_log_level("error")
+    try:
+        result = coacd.run_coacd(
+            coacd.Mesh(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64)),
+            threshold=float(threshold),
+            max_convex_hull=int(max_parts) if max_parts > 0 else -1,
+            **_COACD_SEARCH,
+        )
+    except Exception as exc:  # CoACD raises RuntimeError on meshes it cannot cut
+        raise ItemError(f"{source or 'mesh'}: CoACD failed ({type(exc).__name__}: {exc})") from exc
+    parts = [h for h in (_hull(np.asarray(v, np.float64)) for v, _ in result) if h is not None]
+    if not parts:
+        raise ItemError(f"{source or 'mesh'}: CoACD produced no usable convex part")
+    return [np.asarray(p, dtype=np.float32) for p in parts]
+
+
+DECOMPOSITIONS = ("coacd", "vhacd")
+
+
+def _is_convex(mesh: trimesh.Trimesh) -> bool:
+    """The mesh's volume is within `CONVEX_TOLERANCE` of its convex hull's."""
+    hull = mesh.convex_hull
+    return bool(hull.volume - mesh.volume <= CONVEX_TOLERANCE * hull.volume)
+
+
+def convex_parts(
+    mesh: trimesh.Trimesh,
+    *,
+    method: str = "coacd",
+    coacd_threshold: float = COACD_THRESHOLD,
+    coacd_max_parts: int = 0,
+    vhacd_resolution: int = 100_000,
+    vhacd_max_hulls: int = 32,
+    work_dir: Path,
+    source: str = "",
+) -> list[np.ndarray]:
+    """Convex decomposition for physics: a list of hull vertex arrays [Ki, 3] float32 (mesh frame).
+
+    A convex mesh (volume within `CONVEX_TOLERANCE` of its hull's) is its own single part;
+    otherwise `coacd_parts` (``method="coacd"``) or `vhacd_parts` (``"vhacd"``, kept for
+    comparison), with their settings.
+    """
+    if method not in DECOMPOSITIONS:
+        raise ValueError(f"unknown decomposition {method!r}; expected one of {DECOMPOSITIONS}")
+    if _is_convex(mesh) or (method == "vhacd" and vhacd_max_hulls == 1):
+        return [np.asarray(mesh.convex_hull.vertices, dtype=np.float32)]
+    if method == "coacd":
+        return coacd_parts(mesh, threshold=coacd_threshold, max_parts=coacd_max_parts, source=source)
+    return vhacd_parts(
+        mesh, resolution=vhacd_resolution, max_hulls=vhacd_max_hulls, work_dir=work_dir, source=source
+    )
+
+
+#: Surface samples `decomposition_fidelity` measures the deviation on.
+FIDELITY_SAMPLES = 20_000
+
+
+@dataclass(frozen=True)
+class Fidelity:
+    """How closely convex parts follow a closed mesh (volumes relative to the mesh's volume).
+
+    `phantom`: volume of the parts' union outside the mesh; `coverage`: share of the mesh's
+    volume inside the union; `deviation` (m): p50, p90 and max distance from the union's surface
+    to the mesh's surface.
+    """
+
+    phantom: float = 0.0
+    coverage: float = 1.0
+    deviation: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+def _union_surface_points(hulls: list[trimesh.Trimesh], count: int, eps: float = 1e-5) -> np.ndarray:
+    """Points [P,3] on the surface of the union of convex `hulls`: `count` samples spread over
+    the hulls by area (fixed seeds), less those whose outward step of `eps` (m) lands inside
+    another hull (faces inside the union, where two parts meet)."""
+    areas = np.array([h.area for h in hulls])
+    counts = np.maximum(1, np.round(count * areas / areas.sum()).astype(int))
+    planes = [np.c_[h.face_normals, -(h.face_normals * h.triangles[:, 0]).sum(1)] for h in hulls]
+    lo = np.array([h.bounds[0] for h in hulls]) - eps
+    hi = np.array([h.bounds[1] for h in hulls]) + eps
+    kept = []
+    for k, (hull, n) in enumerate(zip(hulls, counts, strict=True)):
+        points, face = trimesh.sample.sample_surface(hull, int(n), seed=k)
+        step = points + eps * hull.face_normals[face]
+        outside = np.ones(len(points), bool)
+        for j in np.flatnonzero((lo <= hi[k]).all(1) & (hi >= lo[k]).all(1)):
+            if j == k:
+                continue
+            near = np.flatnonzero(((step >= lo[j]) & (step <= hi[j])).all(1))
+            inside = ((step[near] @ planes[j][:, :3].T + planes[j][:, 3]) <= 0).all(1)
+            outside[near[inside]] = False
+        kept.append(points[outside])
+    return np.concatenate(kept)
+
+
+def decomposition_fidelity(mesh: trimesh.Trimesh, parts: list[np.ndarray]) -> Fidelity:
+    """`Fidelity` of convex `parts` (hull vertex arrays) to the closed `mesh` (same frame, m):
+    volumes from exact booleans of the parts' hulls with the mesh (manifold3d), distances from
+    the union's surface points (`FIDELITY_SAMPLES`) to the mesh (Open3D)."""
+    import open3d as o3d
+
+    hulls = [
+        h for h in (trimesh.convex.convex_hull(np.asarray(p, np.float64)) for p in parts) if h.is_volume
+    ]
+    if not hulls:
+        raise ValueError("decomposition_fidelity: no part with a volume")
+    union = (
+        hulls[0] if len(hulls) == 1 else trimesh.boolean.union(hulls, engine="manifold", check_volume=False)
+    )
+    volume = float(mesh.volume)
+    outside = trimesh.boolean.difference([union, mesh], engine="manifold", check_volume=False)
+    inside = trimesh.boolean.intersection([union, mesh], engine="manifold", check_volume=False)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(
+        o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
+        o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)),
+    )
+    points = _union_surface_points(hulls, FIDELITY_SAMPLES)
+    distance = scene.compute_distance(o3d.core.Tensor(points.astype(np.float32)), nthreads=1).numpy()
+    p50, p90 = np.percentile(distance, [50, 90])
+    return Fidelity(
+        phantom=float(outside.volume) / volume,
+        coverage=float(inside.volume) / volume,
+        deviation=(float(p50), float(p90), float(distance.max())),
+    )
+
+
+@dataclass(frozen=True)
+class Decomposition:
+    """Convex parts of an object for physics and how they were made: `method` ("coacd",
+    "vhacd", "convex" for a mesh that is its own hull, "primitive" for an exact shape with no
+    parts), their `fidelity` to the mesh and the `seconds` the decomposition took."""
+
+    parts: list[np.ndarray] = field(default_factory=list)
+    method: str = "primitive"
+    fidelity: Fidelity = field(default_factory=Fidelity)
+    seconds: float = 0.0
+
+
+def decompose(mesh: trimesh.Trimesh, *, work_dir: Path, source: str = "", **settings) -> Decomposition:
+    """`convex_parts` of a prepared mesh (on its ``metadata["surface"]`` when `prepare_mesh` left
+    one: the same surface with fewer faces) and their `decomposition_fidelity`; `settings` are
+    `convex_parts`' (method, coacd_threshold, coacd_max_parts, vhacd_resolution, vhacd_max_hulls)."""
+    surface = mesh.metadata.get("surface", mesh)
+    started = time.perf_counter()
+    parts = convex_parts(surface, work_dir=work_dir, source=source, **settings)
+    seconds = time.perf_counter() - started
+    method = "convex" if _is_convex(surface) else settings.get("method", "coacd")
+    return Decomposition(parts, method, decomposition_fidelity(surface, parts), seconds)
 
 
 def pack_parts(parts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -593,7 +842,7 @@ def object_record(
     density: float,
     friction: float,
     primitive: dict | None,
-    parts: list[np.ndarray],
+    parts: list[np.ndarray] | Decomposition,
     family: str = "",
     axis_scale: tuple[float, float, float] = (1.0, 1.0, 1.0),
 ) -> dict:
@@ -606,7 +855,10 @@ def object_record(
     ``extents`` = axis-aligned extents in the object frame, sorted ascending (m);
     ``primitive`` = canonical JSON of the (scaled) primitive or ""; ``family`` or "";
     ``axis_scale`` = per-axis factors applied before ``scale`` (an extension: URDF non-uniform
-    scales such as the jenga block's; (1, 1, 1) otherwise).
+    scales such as the jenga block's; (1, 1, 1) otherwise). `parts`: a `Decomposition` (its
+    method, part count and fidelity become the ``decomposition``, ``num_parts`` and
+    ``fidelity_*`` attrs) or bare parts; the mesh's ``metadata["repair"]`` (`prepare_mesh`)
+    gives ``repair_holes`` and ``repair_volume_fraction``.
     """
     from datagen.primitives import closed_form_volume, primitive_extents
 
@@ -620,7 +872,15 @@ def object_record(
         volume = float(mesh.volume)
         center = np.asarray(mesh.center_mass, dtype=np.float64)
         extents = sorted_extents(mesh)
-    pv, po = pack_parts(parts)
+    if not isinstance(parts, Decomposition):  # bare parts: fidelity not measured
+        unknown = Fidelity(math.nan, math.nan, (math.nan,) * 3)
+        parts = (
+            Decomposition(list(parts), "primitive")
+            if primitive
+            else Decomposition(list(parts), "given", unknown)
+        )
+    repair = mesh.metadata.get("repair", Repair())
+    pv, po = pack_parts(parts.parts)
     datasets = {
         "vertices": np.asarray(mesh.vertices, dtype=np.float32),
         "faces": np.asarray(mesh.faces, dtype=np.int32),
@@ -642,5 +902,12 @@ def object_record(
         "primitive": canonical_json(primitive) if primitive else "",
         "family": str(family),
         "axis_scale": np.asarray(axis_scale, dtype=np.float64),
+        "decomposition": parts.method,
+        "num_parts": len(parts.parts),
+        "fidelity_phantom": parts.fidelity.phantom,
+        "fidelity_coverage": parts.fidelity.coverage,
+        "fidelity_deviation": np.asarray(parts.fidelity.deviation, dtype=np.float64),
+        "repair_holes": repair.holes,
+        "repair_volume_fraction": repair.volume / volume if volume > 0 else 0.0,
     }
     return {"datasets": datasets, "attrs": attrs}

@@ -27,8 +27,10 @@ import numpy as np
 from datagen.errors import ItemError, ManifestError
 from datagen.manifest import canonical_json
 from datagen.meshes import (
+    COACD_THRESHOLD,
+    MAX_REPAIR_FRACTION,
     SUPPORTED_SUFFIXES,
-    convex_parts,
+    decompose,
     load_mesh,
     object_record,
     prepare_mesh,
@@ -278,14 +280,20 @@ def build_object(
     work_dir: Path,
     max_input_faces: int | None = None,
     max_remeshed_faces: int | None = None,
+    decomposition: str = "coacd",
+    coacd_threshold: float = COACD_THRESHOLD,
+    coacd_max_parts: int = 0,
+    max_repair_fraction: float = MAX_REPAIR_FRACTION,
 ) -> dict:
     """Build one object into its shard item (`datagen.meshes.object_record`).
 
     Primitives: the exact shape meshed by `primitive_mesh`, no decomposition (physics uses the
     shape itself), ``source_sha256`` = sha256 of the primitive's canonical JSON. Mesh files:
-    `load_mesh` -> `prepare_mesh` -> `convex_parts` (V-HACD files under ``work_dir/<object_id>``),
-    ``source_sha256`` = sha256 of the file's bytes. The recorded ``scale`` is the uniform factor
-    actually applied (after ``fit_middle_extent``); ``primitive`` is the scaled primitive.
+    `load_mesh` -> `prepare_mesh` (hole fills that could change the volume by more than
+    `max_repair_fraction` fail the item) -> `decompose` with `decomposition` ("coacd" or "vhacd";
+    V-HACD files under ``work_dir/<object_id>``), ``source_sha256`` = sha256 of the file's bytes.
+    The recorded ``scale`` is the uniform factor actually applied (after ``fit_middle_extent``);
+    ``primitive`` is the scaled primitive.
     """
     limits = {}
     if max_input_faces is not None:
@@ -326,12 +334,21 @@ def build_object(
             raise ItemError(f"{path}: cannot fit the middle extent of a flat mesh")
         scale = src.fit_middle_extent / middle
     prepared = prepare_mesh(
-        mesh, source=str(path), scale=scale, max_edge=max_edge, max_faces=max_faces, **limits
+        mesh,
+        source=str(path),
+        scale=scale,
+        max_edge=max_edge,
+        max_faces=max_faces,
+        max_repair_fraction=max_repair_fraction,
+        **limits,
     )
-    parts = convex_parts(
+    parts = decompose(
         prepared,
-        resolution=vhacd_resolution,
-        max_hulls=vhacd_max_hulls,
+        method=decomposition,
+        coacd_threshold=coacd_threshold,
+        coacd_max_parts=coacd_max_parts,
+        vhacd_resolution=vhacd_resolution,
+        vhacd_max_hulls=vhacd_max_hulls,
         work_dir=Path(work_dir) / src.object_id,
         source=str(path),
     )

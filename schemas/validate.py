@@ -188,7 +188,7 @@ def _validate_item(g: h5py.Group, spec: dict[str, Any], where: str) -> list[str]
                     problems.append(f"{where}/{name}: shape {ds.shape}, layout says {shape}")
             elif _DIM.match(sym) and "+" not in sym and dims.setdefault(sym, size) != size:
                 problems.append(f"{where}/{name}: dimension {sym} = {size}, elsewhere {dims[sym]}")
-    for name in spec["attrs"]:
-        if name not in g.attrs:
+    for name, attr_spec in spec["attrs"].items():
+        if name not in g.attrs and not attr_spec.get("optional"):
             problems.append(f"{where}: missing attribute '{name}'")
     return problems

@@ -37,6 +37,10 @@ def process(work: WorkItem, ctx: ItemContext) -> Item:
             friction=p["friction"],
             vhacd_resolution=p["vhacd_resolution"],
             vhacd_max_hulls=p["vhacd_max_hulls"],
+            decomposition=p["decomposition"],
+            coacd_threshold=p["coacd_threshold"],
+            coacd_max_parts=p["coacd_max_parts"],
+            max_repair_fraction=p["max_repair_fraction"],
             work_dir=Path(tmp),
         )
 

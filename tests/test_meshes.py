@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import time
 from pathlib import Path
 
@@ -14,11 +15,13 @@ import trimesh
 from datagen.errors import ItemError, ManifestError
 from datagen.meshes import (
     convex_parts,
+    decomposition_fidelity,
     load_mesh,
     object_record,
     pack_parts,
     prepare_mesh,
     unpack_parts,
+    vhacd_parts,
 )
 from datagen.objectsets import HOUSEHOLD, ObjectSource, build_object, enumerate_set, pybullet_data_dir
 from datagen.primitives import closed_form_volume, primitive_mesh
@@ -30,6 +33,7 @@ BUILD = dict(
     friction=1.0,
     vhacd_resolution=50_000,
     vhacd_max_hulls=32,
+    decomposition="vhacd",  # fast; CoACD has its own tests
 )
 BOX = (0.04, 0.05, 0.06)
 
@@ -155,6 +159,29 @@ def test_small_hole_is_capped(tmp_path):
     mesh = _prepare(path)
     assert mesh.is_watertight
     assert mesh.volume == pytest.approx(0.04**3, rel=1e-6)
+    repair = mesh.metadata["repair"]  # a flat hole: the fill cannot change the volume
+    assert repair.holes == 1 and repair.volume == pytest.approx(0.0, abs=1e-15)
+
+
+def test_a_repair_that_guesses_the_shape_fails_with_its_figures(tmp_path):
+    # a 30 x 50 x 200 mm box missing two triangles that share its edge between the -x and -y
+    # faces: the 4-edge hole can be filled either way round; the wrong diagonal cuts a corner of
+    # 1/6 of the box off (the hull of the hole's boundary), which used to pass silently
+    box = trimesh.creation.box((0.03, 0.05, 0.2))
+    normals = box.face_normals
+    first, second = next((i, j) for i, j in box.face_adjacency if abs(normals[i] @ normals[j]) < 0.5)
+    keep = np.ones(len(box.faces), bool)
+    keep[[first, second]] = False
+    path = tmp_path / "cut_box.obj"
+    trimesh.Trimesh(box.vertices, box.faces[keep]).export(path)
+    source = ObjectSource(object_id="cut_box", set="f", source=str(path), scale=1.0)
+    with pytest.raises(
+        ItemError, match=r"cut_box\.obj: closing 1 hole\(s\) could change the volume by 16\.7%"
+    ):
+        build_object(source, work_dir=tmp_path, **BUILD)
+    # above the tolerance the item is built and the repair recorded with the object
+    attrs = build_object(source, work_dir=tmp_path, **{**BUILD, "max_repair_fraction": 0.2})["attrs"]
+    assert attrs["repair_holes"] == 1 and attrs["repair_volume_fraction"] == pytest.approx(1 / 6, rel=0.02)
 
 
 def test_parts_touching_along_an_edge(tmp_path):
@@ -328,7 +355,7 @@ def test_duck_convex_parts(tmp_path):
     duck = pybullet_data_dir() / "duck.obj"
     mesh = prepare_mesh(load_mesh(duck), source=str(duck), scale=0.05, max_edge=0.003, max_faces=50_000)
     started = time.perf_counter()
-    parts = convex_parts(mesh, resolution=100_000, max_hulls=32, work_dir=tmp_path)
+    parts = vhacd_parts(mesh, resolution=100_000, max_hulls=32, work_dir=tmp_path)
     elapsed = time.perf_counter() - started
     assert 2 <= len(parts) <= 32
     lo, hi = mesh.bounds
@@ -341,7 +368,7 @@ def test_duck_convex_parts(tmp_path):
     assert (tmp_path / "vhacd_log.txt").stat().st_size > 0
     assert elapsed < 10.0
     # the hull-count cap holds
-    assert len(convex_parts(mesh, resolution=100_000, max_hulls=2, work_dir=tmp_path)) <= 2
+    assert len(vhacd_parts(mesh, resolution=100_000, max_hulls=2, work_dir=tmp_path)) <= 2
 
 
 def test_hull_count_cap_on_a_u_shape(tmp_path):
@@ -353,8 +380,8 @@ def test_hull_count_cap_on_a_u_shape(tmp_path):
         bars.append(bar)
     u = trimesh.boolean.union(bars, engine="manifold")
     mesh = prepare_mesh(u, source="u", scale=1.0, max_edge=0.005, max_faces=50_000)
-    assert len(convex_parts(mesh, resolution=50_000, max_hulls=32, work_dir=tmp_path)) >= 2
-    capped = convex_parts(mesh, resolution=50_000, max_hulls=2, work_dir=tmp_path)
+    assert len(vhacd_parts(mesh, resolution=50_000, max_hulls=32, work_dir=tmp_path)) >= 2
+    capped = vhacd_parts(mesh, resolution=50_000, max_hulls=2, work_dir=tmp_path)
     assert len(capped) <= 2
     lo, hi = mesh.bounds
     assert all(np.all(p >= lo - 1e-5) and np.all(p <= hi + 1e-5) for p in capped)
@@ -424,3 +451,28 @@ def test_object_sources_are_hashable_and_deterministic(tmp_path):
     assert isinstance(a[0], ObjectSource) and a[0].primitive == {"type": "box", "size": [0.02, 0.02, 0.02]}
     ids = [s.object_id for s in a]
     assert ids[0] == "cube_000" and ids[-1] == "cylinder_079"
+
+
+def test_coacd_parts_hug_a_torus(tmp_path):
+    # a concave object built through the objects stage with its default decomposition: the parts'
+    # phantom volume, p90 surface deviation and coverage meet the targets, and are stored
+    path = tmp_path / "torus.stl"
+    trimesh.creation.torus(major_radius=0.03, minor_radius=0.01, major_sections=32, minor_sections=16).export(
+        path
+    )
+    source = ObjectSource(object_id="torus", set="f", source=str(path), scale=1.0)
+    record = build_object(source, work_dir=tmp_path, **{**BUILD, "decomposition": "coacd"})
+    attrs, data = record["attrs"], record["datasets"]
+    assert (
+        attrs["decomposition"] == "coacd" and attrs["num_parts"] == len(data["convex_parts/offsets"]) - 1 >= 4
+    )
+    assert attrs["fidelity_phantom"] <= 0.05
+    assert attrs["fidelity_deviation"][1] <= 5e-4
+    assert attrs["fidelity_coverage"] >= 0.95
+    # the measure itself: one part, the torus' hull, fills the hole: phantom = hull / torus - 1
+    mesh = trimesh.Trimesh(data["vertices"], data["faces"])
+    hull = decomposition_fidelity(mesh, [mesh.convex_hull.vertices])
+    assert hull.phantom == pytest.approx(mesh.convex_hull.volume / mesh.volume - 1, rel=1e-4)
+    assert hull.coverage == pytest.approx(1.0, abs=1e-6)
+    # farthest: the centre of the hull's cap over the hole, √(R² + r²) - r from the tube
+    assert hull.deviation[2] == pytest.approx(math.hypot(0.03, 0.01) - 0.01, rel=0.02)
