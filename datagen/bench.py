@@ -21,11 +21,14 @@ def _object_params() -> dict:
 
 
 def bench_objects() -> str:
-    """objects/s for primitives (one per family) and for meshes needing V-HACD (household, procedural)."""
+    """objects/s for primitives (one per family) and for meshes needing a decomposition (household,
+    procedural); then the decompositions' fidelity and cost per set (`datagen.bench_decomposition`)."""
+    from datagen.bench_decomposition import format_fidelity, run_fidelity
+
     params = _object_params()
     lines = [
         f"bench objects (one core, manifest defaults: {params['max_edge'] * 1000:g} mm edges, "
-        f"V-HACD resolution {params['vhacd_resolution']})"
+        f"{params['decomposition']} decomposition)"
     ]
     cases = [
         ("primitives", {"name": "p", "builtin": "primitives", "families": [], "limit": 8}),
@@ -44,6 +47,8 @@ def bench_objects() -> str:
             f"  {label:11s} {len(sources):3d} objects in {seconds:6.2f} s: "
             f"{len(sources) / seconds:6.2f} objects/s"
         )
+    lines += ["", "decomposition fidelity and cost per object, both methods in this run:", ""]
+    lines.append(format_fidelity(run_fidelity()))
     return "\n".join(lines)
 
 

@@ -3,9 +3,12 @@
 - `run_benchmark()` / `format_benchmark()`: trials per second per core on primitives and on a
   30-part convex decomposition, and the speed-up of 2 worker processes (and of 2 rollout
   threads) over 1.
-- `run_calibration()` / `format_calibration()`: success rates of analytic positives, analytic
-  negatives and friction-limited (Coulomb) cases on primitives of the paper's sizes under
-  cone × impratio × noslip × timestep; the table behind `PhysicsProfile`'s defaults.
+- `run_calibration()` / `format_calibration()`: both verdicts (in hand, at contacts) of analytic
+  positives, analytic negatives and friction-limited (Coulomb) cases on primitives of the paper's
+  sizes, of the pad-offset pinch next to the reference figures (`PAD_OFFSET_REFERENCE`), and of
+  the grasp analysis' positives on household meshes (the mug with its handle, the duck, built by
+  the objects stage) under cone × impratio × noslip × timestep, pad rim variants and the
+  decomposition; the table behind `PhysicsProfile`'s defaults.
 
 ``python -m datagen.bench_validate [bench|calibrate]`` prints either. Every input is generated
 deterministically (fixed seeds), so two runs simulate the same trials.
@@ -21,18 +24,23 @@ import time
 from dataclasses import dataclass, replace
 from typing import Any
 
+import mujoco
 import numpy as np
 
-from datagen.physics import HandSpec, ObjectSpec, PhysicsProfile
-from datagen.trials import REASONS, TrialProtocol, run_trials
+from datagen.physics import ObjectSpec, PhysicsProfile
+from datagen.trials import TrialProtocol, run_trials
 
 __all__ = [
+    "PAD_OFFSET_REFERENCE",
     "CalibrationCase",
     "calibration_cases",
     "calibration_configs",
     "format_benchmark",
     "format_calibration",
+    "household_cases",
+    "household_object",
     "mesh_object",
+    "pad_offset_cases",
     "run_benchmark",
     "run_calibration",
 ]
@@ -62,13 +70,21 @@ def _stack(rows: list[tuple[Any, Any, Any]]) -> Grasps:
 
 @dataclass(frozen=True, eq=False)
 class CalibrationCase:
-    """Trials of one object with the outcome physics should give (`kind`: positive | negative | coulomb)."""
+    """Trials of one object and the outcome physics should give. `kind`:
+
+    - positive: held (in hand and at contacts); negative: not held at the tried contacts (the
+      in-hand verdict is reported: an edge grasp may turn until a face lies flat, then hold);
+      coulomb: `expected` under both rules;
+    - offset: the pad-offset pinch, `offsets` (m) per trial, scored against the reference;
+    - household: the grasp analysis' positives on a mesh object, reported (no expectation).
+    """
 
     name: str
     kind: str
     obj: ObjectSpec
     grasps: Grasps
-    expected: bool
+    expected: bool | None = None
+    offsets: np.ndarray | None = None
 
 
 def _box_positives(size: np.ndarray, rng: np.random.Generator, n: int, centred: bool = False) -> Grasps:
@@ -150,35 +166,6 @@ def _analysis_positives(primitive: dict, rng: np.random.Generator, n: int) -> Gr
     return p1, p2, approach_vector(p2 - p1, r["approach0"][pos], k, r["free"].shape[1])
 
 
-def _wedge_offset(r: float, alpha: float, pad_rim: float | None = None) -> float:
-    """Offset δ of a chord towards the hand at which the pad's rim meets the surface at angle α.
-
-    The chord's object centre lies δ beyond e along the approach; flat pads reach `pad_rim`
-    (default: the tip-side rim of `HandSpec()`'s pad, 6.6 mm) beyond e along the approach, so for
-    δ > pad_rim the sphere (or cylinder side) touches the pad's rim, where its normal is α off g
-    with sin α = (δ - pad_rim) / r. Coulomb: the squeeze pushes it out iff tan α > μ.
-    """
-    rim = float(HandSpec().pad.hi[2]) if pad_rim is None else pad_rim
-    return rim + r * math.sin(alpha)
-
-
-def _chord_grasps(r: float, delta: float, rng: np.random.Generator, n: int, axis_z: bool) -> Grasps:
-    """Chords at distance δ from the centre (sphere) or axis (cylinder, z-axis), offset towards
-    the hand: the approach points from the chord towards the centre/axis."""
-    if axis_z:
-        phi = rng.uniform(0, 2 * np.pi, n)
-        g = np.stack([np.cos(phi), np.sin(phi), np.zeros(n)], 1)
-        side = np.stack([-np.sin(phi), np.cos(phi), np.zeros(n)], 1)
-        base = np.stack([np.zeros(n), np.zeros(n), rng.uniform(-0.01, 0.01, n)], 1)
-    else:
-        g = _unit(rng.normal(size=(n, 3)))
-        side = _perpendicular(g, rng.uniform(0, 2 * np.pi, n))
-        base = np.zeros((n, 3))
-    half = math.sqrt(r * r - delta * delta)
-    c = base + delta * side
-    return c - half * g, c + half * g, -side
-
-
 def _cylinder_grasps(r: float, h: float, rng: np.random.Generator, n: int) -> Grasps:
     """Side grasps through the axis, the hand coming horizontally."""
     rows = []
@@ -205,17 +192,16 @@ def _cylinder_rim_grasps(r: float, h: float, rng: np.random.Generator, n: int) -
     return _stack(rows)
 
 
-def calibration_cases(n: int = 8, seed: int = 2022) -> list[CalibrationCase]:
-    """Primitives of the paper's sizes (§6.1) with the outcome rigid-body Coulomb physics gives.
+def calibration_cases(n: int = 8, seed: int = 2022, household: bool = True) -> list[CalibrationCase]:
+    """Primitives of the paper's sizes (§6.1) with the outcome rigid-body Coulomb physics gives,
+    the pad-offset pinch (`pad_offset_case`) and, if `household`, `household_cases`.
 
     - positive: opposite-face grasps of boxes (cubes 2 and 3 cm, box 3×7.5×12 cm, thin strip
       1×1×8 cm), chords through the centre of spheres (Ø 3, 5.9 cm), side grasps through the axis
       of cylinders (Ø 4 cm, thin Ø 1 cm), and the grasp analysis' own positives on ellipsoids of
       3×3.3×3.6 and 4×6×8 cm (off-centre chords within the 15° cones): must hold.
     - negative: analytic negatives across edges (adjacent box faces, cylinder cap-to-side, score
-      ≤ 0.5): must fail (the pads squeeze them out or turn them).
-    - wedge: μ = 0.3 sphere (Ø 5.9) and cylinder (Ø 6) chords offset towards the hand so the pad
-      rim meets the surface at α = 8.5° (tan α = μ/2: holds) or 31° (tan α = 2μ: squeezed out).
+      ≤ 0.5): must not hold at the tried contacts (the pads squeeze them out or turn them).
     - coulomb: a 5 cm steel cube (0.98 kg) grasped at its centre with μ set so the pads' friction
       bound 2 μ F_max is 0.8× (fails) or 2.5× (holds) its weight under the 1 g loads.
     """
@@ -253,25 +239,6 @@ def calibration_cases(n: int = 8, seed: int = 2022) -> list[CalibrationCase]:
         add(f"{name}+", "positive", obj, _cylinder_grasps(r, h, rng, n), True)
         if r > 0.01:
             add(f"{name}-", "negative", obj, _cylinder_rim_grasps(r, h, rng, n), False)
-    mu = 0.3
-    for tan_ratio, holds in ((0.5, True), (2.0, False)):
-        alpha = math.atan(tan_ratio * mu)
-        sph = ObjectSpec.from_primitive({"type": "sphere", "radius": 0.0295}, friction=mu)
-        add(
-            f"sphere59 wedge{tan_ratio:g}μ",
-            "wedge",
-            sph,
-            _chord_grasps(0.0295, _wedge_offset(0.0295, alpha), rng, n, False),
-            holds,
-        )
-        cyl = ObjectSpec.from_primitive({"type": "cylinder", "radius": 0.03, "height": 0.1}, friction=mu)
-        add(
-            f"cyl60 wedge{tan_ratio:g}μ",
-            "wedge",
-            cyl,
-            _chord_grasps(0.03, _wedge_offset(0.03, alpha), rng, n, True),
-            holds,
-        )
     steel = 7850.0
     mass = steel * 0.05**3
     for ratio, holds in ((0.8, False), (2.5, True)):
@@ -286,108 +253,248 @@ def calibration_cases(n: int = 8, seed: int = 2022) -> list[CalibrationCase]:
             _box_positives(np.array([0.05] * 3), rng, n, centred=True),
             holds,
         )
+    cases.extend(pad_offset_cases())
+    if household:
+        cases.extend(household_cases(rng=rng))
     return cases
 
 
-def calibration_configs() -> list[tuple[str, PhysicsProfile]]:
-    """cone × impratio × noslip × timestep, around the `PhysicsProfile` defaults."""
+#: Held fraction of the independent reference (particle-based soft-contact simulator, Panda
+#: grasps on household meshes) by the contact line's offset from the pad centre, mm.
+PAD_OFFSET_REFERENCE = (((0, 3), 1.00), ((3, 6), 0.89), ((6, 9), 0.44), ((9, 12), 0.09), ((12, 15), 0.0))
+
+
+def _offset_pinch(r: float, h: float, offset: np.ndarray, along: str) -> Grasps:
+    """Pinches of a cylinder (radius r, height h, axis z) whose contact line lies `offset` [M] (m)
+    off the pad centre: towards the fingertip (``"tip"``: axis across the approach, through e's
+    plane) or along the finger's side (``"+x"``/``"-x"``: axis along the approach, e 15 mm below
+    the top cap). Flat pads would touch the cylinder along the line nearest them; past the pad's
+    outline they touch it at their rim instead."""
+    n = len(offset)
+    half = np.sqrt(r * r - offset**2)
+    p1 = np.stack([-half, offset, np.zeros(n)], 1)
+    if along == "tip":
+        a = np.tile([0.0, -1.0, 0.0], (n, 1))
+    else:
+        p1[:, 1] *= 1.0 if along == "+x" else -1.0
+        p1[:, 2] = h / 2 - 0.015
+        a = np.tile([0.0, 0.0, -1.0], (n, 1))
+    p2 = p1 * [-1.0, 1.0, 1.0]
+    return p1, p2, a
+
+
+def pad_offset_cases(
+    radii: tuple[float, ...] = (0.015, 0.02, 0.03), step: float = 0.0015, reach: float = 0.015
+) -> list[CalibrationCase]:
+    """The pad-offset pinch: cylinders Ø 30, 40, 60 × 100 mm pinched with the contact line 0,
+    1.5, ..., 13.5 mm off the pad centre, towards the fingertip and to either side."""
+    offsets = np.arange(0.0, reach - 1e-9, step)
+    cases = []
+    for r in radii:
+        obj = ObjectSpec.from_primitive({"type": "cylinder", "radius": r, "height": 0.1})
+        for along in ("tip", "+x", "-x"):
+            name = f"cyl{2000 * r:.0f} offset {along}"
+            cases.append(
+                CalibrationCase(name, "offset", obj, _offset_pinch(r, 0.1, offsets, along), None, offsets)
+            )
+    return cases
+
+
+HOUSEHOLD_CALIBRATION = ("mug", "duck")
+
+
+def household_object(object_id: str, decomposition: str = "coacd") -> tuple[ObjectSpec, dict]:
+    """A household object built by the objects stage with its manifest defaults (and
+    `decomposition`): its `ObjectSpec` and shard item."""
+    import tempfile
+    from pathlib import Path
+
+    from datagen.bench import _object_params
+    from datagen.objectsets import build_object, enumerate_set
+
+    source = next(
+        s
+        for s in enumerate_set({"name": "h", "builtin": "household"}, Path.cwd())
+        if s.object_id == object_id
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        item = build_object(
+            source, work_dir=Path(tmp), **{**_object_params(), "decomposition": decomposition}
+        )
+    return ObjectSpec.from_item(item, name=object_id), item
+
+
+def household_cases(
+    n: int = 24, rng: np.random.Generator | None = None, decomposition: str = "coacd"
+) -> list[CalibrationCase]:
+    """`n` of the grasp analysis' positives (3 mm mesh, the Panda) on each of
+    `HOUSEHOLD_CALIBRATION`, each at one of its free approaches, on the object as the objects
+    stage builds it."""
+    from datagen.antipodal import analyze_mesh
+    from datagen.approach import approach_vector
+    from datagen.gripper import load_gripper
+
+    rng = rng or np.random.default_rng(np.random.SeedSequence(2022))
+    cases = []
+    for object_id in HOUSEHOLD_CALIBRATION:
+        obj, item = household_object(object_id, decomposition)
+        d = item["datasets"]
+        res = analyze_mesh(d["vertices"], d["faces"], d["vertex_normals"], load_gripper("panda"))
+        pos = rng.choice(np.flatnonzero(res["label"]), n, replace=False)
+        k = np.array([rng.choice(np.flatnonzero(res["free"][i])) for i in pos])
+        p1, p2 = res["p1"][pos].astype(np.float64), res["p2"][pos].astype(np.float64)
+        a = approach_vector(p2 - p1, res["approach0"][pos], k, res["free"].shape[1])
+        label = f"{object_id} ({item['attrs']['num_parts']} {decomposition} parts)"
+        cases.append(CalibrationCase(label, "household", obj, (p1, p2, a)))
+    return cases
+
+
+Config = tuple[str, PhysicsProfile, str]  # name, profile, decomposition of the household objects
+
+
+def calibration_configs() -> list[Config]:
+    """cone × impratio × noslip × timestep around the `PhysicsProfile` defaults; then, at the
+    default solver, the pads (box pads; rim radius × rim friction) and V-HACD's parts for the
+    household objects."""
+    base = PhysicsProfile()
     out = []
     for cone, imp, noslip, dt in itertools.product(
         ("pyramidal", "elliptic"), (1.0, 10.0, 30.0), (0, 10), (0.001, 0.002, 0.003, 0.004)
     ):
-        p = replace(PhysicsProfile(), cone=cone, impratio=imp, noslip_iterations=noslip, timestep=dt)
-        out.append((f"{cone[:4]} imp{imp:g} noslip{noslip} dt{dt * 1e3:g}ms", p))
+        p = replace(base, cone=cone, impratio=imp, noslip_iterations=noslip, timestep=dt)
+        out.append((f"{cone[:4]} imp{imp:g} noslip{noslip} dt{dt * 1e3:g}ms", p, "coacd"))
+    out.append(("box pads (rim 0)", replace(base, pad_rim_radius=0.0), "coacd"))
+    for radius, friction in itertools.product((0.002, 0.003, 0.0035, 0.004), (0.1, 0.15, 0.25, 1.0)):
+        p = replace(base, pad_rim_radius=radius, pad_rim_friction=friction)
+        out.append((f"rim {radius * 1e3:g} mm x{friction:g}", p, "coacd"))
+    out.append(("default, V-HACD parts", base, "vhacd"))
     return out
 
 
+def _rate(hits: float, total: float) -> float:
+    return hits / total if total else float("nan")
+
+
 def run_calibration(
-    configs: list[tuple[str, PhysicsProfile]] | None = None,
+    configs: list[Config] | None = None,
     cases: list[CalibrationCase] | None = None,
     protocol: TrialProtocol | None = None,
     verbose: bool = False,
 ) -> dict[str, Any]:
-    """Success rates per config: {"configs": [{name, profile, positive, negative, coulomb_ok, ...}]}.
+    """Both verdicts per config and case kind: {"configs": [{name, profile, ...}], "cases": [...]}.
 
-    Rates are over simulated trials (pregrasp collisions excluded, counted apart); `agreement`
-    is the fraction of trials whose outcome equals the expected one.
+    Rates are over simulated trials (pregrasp collisions excluded, counted apart). Household
+    cases are rebuilt with the decomposition a config names (`household_cases`).
     """
     configs = configs or calibration_configs()
     cases = cases or calibration_cases()
+    by_decomposition = {"coacd": [c for c in cases if c.kind == "household"]}
     rows = []
-    for name, prof in configs:
-        t0 = time.perf_counter()
-        stats: dict[str, list[int]] = {k: [0, 0] for k in ("positive", "negative", "wedge", "coulomb")}
+    for name, prof, decomposition in configs:
+        if decomposition not in by_decomposition:
+            by_decomposition[decomposition] = household_cases(decomposition=decomposition)
+        run = [c for c in cases if c.kind != "household"] + by_decomposition[decomposition]
+        wall, cpu = time.perf_counter(), time.process_time()
+        count = {
+            k: np.zeros(3) for k in ("positive", "negative", "coulomb", "household")
+        }  # in hand, at contacts, n
+        offset_held, offset_n = np.zeros(len(PAD_OFFSET_REFERENCE)), np.zeros(len(PAD_OFFSET_REFERENCE))
         creep: list[float] = []
         pen: list[float] = []
-        reasons = np.zeros(len(REASONS), int)
+        closing: list[float] = []
         per_case = {}
-        n_pregrasp = 0
-        for case in cases:
+        n_pregrasp = household_pregrasp = trials = 0
+        for case in run:
             r = run_trials(case.obj, case.grasps, prof, protocol)
             ran = ~r["pregrasp_collision"]
+            trials += len(ran)
             n_pregrasp += int((~ran).sum())
-            reasons += np.bincount(r["reason"], minlength=len(REASONS))
-            ok = r["success"][ran] == case.expected
-            bucket = stats[case.kind]
-            bucket[0] += int(ok.sum())
-            bucket[1] += int(ran.sum())
-            per_case[case.name] = (int(r["success"][ran].sum()), int(ran.sum()))
+            per_case[case.name] = (int(r["in_hand"][ran].sum()), int(ran.sum()))
+            if case.kind == "offset":
+                bins = np.searchsorted(
+                    [hi for (_, hi), _ in PAD_OFFSET_REFERENCE], case.offsets * 1e3, side="right"
+                )
+                np.add.at(offset_held, bins[ran], r["in_hand"][ran])
+                np.add.at(offset_n, bins[ran], 1)
+                continue
+            if case.kind == "coulomb":
+                count["coulomb"] += [
+                    (r["in_hand"][ran] == case.expected).sum(),
+                    (r["at_contacts"][ran] == case.expected).sum(),
+                    ran.sum(),
+                ]
+                continue
+            count[case.kind] += [r["in_hand"][ran].sum(), r["at_contacts"][ran].sum(), ran.sum()]
+            if case.kind == "household":
+                household_pregrasp += int((~ran).sum())
+                closing.extend(r["closing_angular"][r["in_hand"]].tolist())
             if case.kind == "positive":
-                creep.extend(r["shaking_linear"][r["success"]].tolist())
+                creep.extend(r["shaking_linear"][r["in_hand"]].tolist())
                 pen.extend(r["penetration"][np.isfinite(r["penetration"])].tolist())
-        elapsed = time.perf_counter() - t0
         row = {
             "name": name,
+            "decomposition": decomposition,
             "profile": prof.as_dict(),
-            "seconds": elapsed,
+            "seconds": time.perf_counter() - wall,
+            "cpu_seconds": time.process_time() - cpu,
+            "trials": trials,
             "pregrasp": n_pregrasp,
-            "reasons": dict(zip(REASONS, reasons.tolist(), strict=True)),
             "cases": per_case,
+            "offset_held": (offset_held / np.maximum(offset_n, 1)).tolist(),
+            "household_pregrasp": _rate(household_pregrasp, household_pregrasp + count["household"][2]),
+            "household_closing_deg": float(np.degrees(np.median(closing))) if closing else float("nan"),
         }
-        for kind, (good, total) in stats.items():
-            row[f"{kind}_n"] = total
-            row[f"{kind}_agree"] = good / total if total else float("nan")
+        for kind, (in_hand, at_contacts, n) in count.items():
+            row[f"{kind}_in_hand"] = _rate(in_hand, n)
+            row[f"{kind}_at_contacts"] = _rate(at_contacts, n)
+        reference = np.array([held for _, held in PAD_OFFSET_REFERENCE])
+        row["offset_error"] = float(np.abs(np.asarray(row["offset_held"]) - reference).mean())
         row["creep_mm"] = 1e3 * float(np.median(creep)) if creep else float("nan")
         row["creep_max_mm"] = 1e3 * float(np.max(creep)) if creep else float("nan")
         row["penetration_max_mm"] = 1e3 * float(np.max(pen)) if pen else float("nan")
-        pos, neg = stats["positive"], stats["negative"]
-        row["positive_success"] = pos[0] / pos[1] if pos[1] else float("nan")
-        row["negative_success"] = 1 - neg[0] / neg[1] if neg[1] else float("nan")
         rows.append(row)
         if verbose:
             print(_calib_line(row), flush=True)
-    return {"configs": rows, "cases": [(c.name, c.kind, len(c.grasps[0])) for c in cases]}
+    names = [(c.name, c.kind, len(c.grasps[0])) for c in cases]
+    return {"configs": rows, "cases": names}
 
 
 def _calib_line(r: dict[str, Any]) -> str:
+    offsets = " / ".join(f"{x:.0%}" for x in r["offset_held"])
     return (
-        f"| {r['name']:<30} | {r['positive_success']:5.0%} | {r['negative_success']:5.0%} | "
-        f"{r['wedge_agree']:5.0%} | {r['coulomb_agree']:5.0%} | "
-        f"{r['creep_mm']:5.2f} / {r['creep_max_mm']:5.2f} | "
-        f"{r['penetration_max_mm']:4.2f} | {r['seconds']:5.1f} |"
+        f"| {r['name']:<26} | {r['positive_in_hand']:5.0%} | {r['positive_at_contacts']:5.0%} | "
+        f"{r['negative_at_contacts']:5.0%} | {r['negative_in_hand']:5.0%} | {r['coulomb_in_hand']:5.0%} | "
+        f"{offsets} | {r['offset_error']:.2f} | {r['household_in_hand']:5.0%} | "
+        f"{r['household_at_contacts']:5.0%} | {r['household_pregrasp']:4.0%} | "
+        f"{r['household_closing_deg']:4.1f} | {r['creep_mm']:4.2f} / {r['creep_max_mm']:5.2f} | "
+        f"{r['penetration_max_mm']:4.2f} | {r['trials'] / r['cpu_seconds']:5.1f} |"
     )
 
 
 def format_calibration(d: dict[str, Any]) -> str:
-    """Markdown tables: per config, then successes per case."""
+    """Markdown tables: per config, then in-hand successes per case."""
+    bins = " / ".join(f"{lo}-{hi}" for (lo, hi), _ in PAD_OFFSET_REFERENCE)
+    reference = " / ".join(f"{held:.0%}" for _, held in PAD_OFFSET_REFERENCE)
     head = (
-        "| config | positives held | negatives held | wedge right | coulomb right | "
-        "slip of held positives, median / max (mm) | max pad penetration, positives (mm) | s |\n"
-        "|---|---|---|---|---|---|---|---|"
+        "| config | positives in hand | positives at contacts | negatives at contacts | negatives in hand "
+        f"| coulomb right | pad offset {bins} mm held (reference {reference}) | offset error "
+        "| household in hand | household at contacts | household pregrasp | household closing rotation, "
+        "median (°) | slip of held positives, median / max (mm) | max pad penetration, positives (mm) "
+        "| trials / CPU s |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     )
     lines = [head] + [_calib_line(r) for r in d["configs"]]
     names = [c[0] for c in d["cases"]]
     lines += [
         "",
-        "Successes / simulated trials per case (pregrasp collisions left out):",
+        "In hand / simulated trials per case (pregrasp collisions left out):",
         "",
         "| config | " + " | ".join(names) + " |",
         "|---" * (len(names) + 1) + "|",
     ]
     for r in d["configs"]:
-        lines.append(
-            f"| {r['name']} | " + " | ".join(f"{r['cases'][n][0]}/{r['cases'][n][1]}" for n in names) + " |"
-        )
+        cells = [f"{r['cases'][n][0]}/{r['cases'][n][1]}" if n in r["cases"] else "" for n in names]
+        lines.append(f"| {r['name']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -477,10 +584,11 @@ def _time(
     threads: int,
     profile: PhysicsProfile | None,
     protocol: TrialProtocol | None,
-) -> tuple[float, dict[str, np.ndarray]]:
-    t0 = time.perf_counter()
+) -> tuple[float, float, dict[str, np.ndarray]]:
+    """(wall s, CPU s of this process, results) of `run_trials`."""
+    t0, c0 = time.perf_counter(), time.process_time()
     r = run_trials(obj, grasps, profile, protocol, threads=threads)
-    return time.perf_counter() - t0, r
+    return time.perf_counter() - t0, time.process_time() - c0, r
 
 
 def _time_workers(
@@ -489,9 +597,9 @@ def _time_workers(
     workers: int,
     profile: PhysicsProfile | None,
     protocol: TrialProtocol | None,
-) -> tuple[float, dict[str, np.ndarray]]:
+) -> tuple[float, float, dict[str, np.ndarray]]:
     """Wall time of the trials split evenly over `workers` joblib loky processes (how
-    `datagen run --jobs N` runs the validate stage), their results joined in order."""
+    `datagen run --jobs N` runs the validate stage), their results joined in order (CPU: NaN)."""
     from joblib import Parallel, delayed
 
     parts = np.array_split(np.arange(len(grasps[0])), workers)
@@ -499,7 +607,7 @@ def _time_workers(
     t0 = time.perf_counter()
     results = Parallel(n_jobs=workers, backend="loky")(jobs)
     elapsed = time.perf_counter() - t0
-    return elapsed, {k: np.concatenate([r[k] for r in results]) for k in results[0]}
+    return elapsed, math.nan, {k: np.concatenate([r[k] for r in results]) for k in results[0]}
 
 
 def _warm_workers(workers: int, obj: ObjectSpec, grasps: Grasps, profile: Any, protocol: Any) -> None:
@@ -512,15 +620,50 @@ def _warm_workers(workers: int, obj: ObjectSpec, grasps: Grasps, profile: Any, p
     )
 
 
+def _raw_rollout(obj: ObjectSpec, grasps: Grasps, profile: PhysicsProfile | None, n: int = 8) -> float:
+    """CPU µs per MuJoCo step of the library call underneath: `mujoco.rollout` of `n` trials' whole
+    schedule (closing then loads and shake, no early stop), nothing else."""
+    from mujoco import rollout
+
+    from datagen.gripper import grasp_frame
+    from datagen.physics import build_model
+    from datagen.trials import _initial_states, _schedules
+
+    tm = build_model(obj, None, profile, check_model=False)
+    p1, p2, a = (g[:n] for g in grasps)
+    x0 = _initial_states(tm, grasp_frame(p1, p2, a), tm.hand.opening(np.linalg.norm(p2 - p1, axis=1)))
+    u_a, u_b, _ = _schedules(tm, TrialProtocol())
+    u = np.concatenate([u_a, u_b])
+    data = [mujoco.MjData(tm.model)]
+    controls = np.broadcast_to(u, (len(x0), *u.shape)).copy()
+    c0 = time.process_time()
+    rollout.rollout([tm.model], data, x0, controls, control_spec=tm.control_spec)
+    return 1e6 * (time.process_time() - c0) / (len(x0) * len(u))
+
+
+def _part_count_sets(n: int) -> list[tuple[str, ObjectSpec, Grasps]]:
+    """Meshes of growing part counts: the ellipsoid of `mesh_object` cut into 10-120 cells, and
+    the mug as the objects stage builds it (CoACD), with the analysis' positives."""
+    sets = []
+    for parts in (10, 60, 120):
+        obj = mesh_object(parts)
+        sets.append((f"mesh {parts} parts", obj, _mesh_grasps(obj, n)))
+    (mug,) = [c for c in household_cases(n) if c.name.startswith("mug")]
+    sets.append((mug.name, mug.obj, mug.grasps))
+    return sets
+
+
 def run_benchmark(
     n_trials: int = 96,
     profile: PhysicsProfile | None = None,
     protocol: TrialProtocol | None = None,
     repeat: int = 1,
 ) -> dict[str, Any]:
-    """Trials/s on 1 worker (= per core) for primitives and a 30-part mesh, and the speed-up of
-    2 workers (loky processes, as the validate stage runs under ``--jobs 2``) and of 2 rollout
-    threads in one process (`run_trials(threads=2)`), over 1.
+    """Trials/s on 1 worker (= per core; wall and CPU time of the process) for primitives and a
+    30-part mesh, the speed-up of 2 workers (loky processes, as the validate stage runs under
+    ``--jobs 2``) and of 2 rollout threads in one process (`run_trials(threads=2)`) over 1, the
+    raw MuJoCo cost per step (`_raw_rollout`); then 1-worker rates on meshes of 10-120 parts and
+    on the CoACD mug (what part counts cost).
 
     Every trial set is a set of analytic positives, so nearly all run the whole protocol (the
     expensive case; rejected or empty-handed trials stop early). Times include model building,
@@ -531,7 +674,7 @@ def run_benchmark(
     sets = [(name, obj, g) for name, obj, g in _primitive_set(n_trials)]
     mesh = mesh_object(30)
     sets.append(("mesh 30 parts", mesh, _mesh_grasps(mesh, n_trials)))
-    out: dict[str, Any] = {"cpu_count": os.cpu_count(), "sets": []}
+    out: dict[str, Any] = {"cpu_count": os.cpu_count(), "sets": [], "part_counts": []}
     name, obj, grasps = sets[0]
     run_trials(obj, tuple(g[:1] for g in grasps), profile, protocol)
     _warm_workers(2, obj, grasps, profile, protocol)
@@ -543,19 +686,23 @@ def run_benchmark(
             ("workers_2", _time_workers, 2),
             ("threads_2", _time, 2),
         ):
-            best = math.inf
+            best, best_cpu = math.inf, math.inf
             for _ in range(repeat):
-                t, r = timer(obj, grasps, n, profile, protocol)
-                best = min(best, t)
+                t, cpu, r = timer(obj, grasps, n, profile, protocol)
+                best, best_cpu = min(best, t), min(best_cpu, cpu)
             row[f"seconds_{label}"] = best
             row[f"trials_per_s_{label}"] = len(grasps[0]) / best
             results[label] = r
+            if label == "1":
+                row["cpu_seconds"] = best_cpu
         ran = ~results["1"]["pregrasp_collision"]
         full = np.isfinite(results["1"]["shaking_linear"])
         row["simulated"] = int(ran.sum())
         row["full_protocol"] = int(full.sum())
         row["success"] = int(results["1"]["success"].sum())
         row["per_core"] = row["trials_per_s_1"]
+        row["per_cpu_second"] = len(grasps[0]) / row["cpu_seconds"]
+        row["raw_us_per_step"] = _raw_rollout(obj, grasps, profile)
         for label in ("workers_2", "threads_2"):
             row[f"speedup_{label}"] = row["seconds_1"] / row[f"seconds_{label}"]
         row["same_results"] = all(
@@ -566,38 +713,68 @@ def run_benchmark(
         out["sets"].append(row)
     prim = [r for r in out["sets"] if not r["name"].startswith("mesh")]
     out["primitive_per_core"] = sum(r["trials"] for r in prim) / sum(r["seconds_1"] for r in prim)
+    out["primitive_per_cpu_second"] = sum(r["trials"] for r in prim) / sum(r["cpu_seconds"] for r in prim)
     for label in ("workers_2", "threads_2"):
         out[f"primitive_speedup_{label}"] = sum(r["seconds_1"] for r in prim) / sum(
             r[f"seconds_{label}"] for r in prim
         )
         out[f"mesh_speedup_{label}"] = out["sets"][-1][f"speedup_{label}"]
     out["mesh_per_core"] = out["sets"][-1]["per_core"]
+    out["mesh_per_cpu_second"] = out["sets"][-1]["per_cpu_second"]
+    for name, obj, grasps in _part_count_sets(max(8, n_trials // 4)):
+        wall, cpu, r = _time(obj, grasps, 1, profile, protocol)
+        out["part_counts"].append(
+            {
+                "name": name,
+                "parts": len(obj.parts),
+                "trials": len(grasps[0]),
+                "full_protocol": int(np.isfinite(r["shaking_linear"]).sum()),
+                "per_core": len(grasps[0]) / wall,
+                "per_cpu_second": len(grasps[0]) / cpu,
+                "raw_us_per_step": _raw_rollout(obj, grasps, profile),
+            }
+        )
     return out
 
 
 def format_benchmark(d: dict[str, Any]) -> str:
-    """A table of the benchmark: trials, full-protocol trials, trials/s on 1 worker, 2 worker
-    processes and 2 rollout threads, and the speed-ups."""
+    """Tables of the benchmark: per set, trials, full-protocol trials, trials/s on 1 worker (wall
+    and CPU), 2 worker processes and 2 rollout threads, the speed-ups and MuJoCo's raw µs/step;
+    then the part-count sets."""
     lines = [
         f"validate benchmark ({d['cpu_count']} CPUs; targets: ≥ 40 trials/s/core primitives, ≥ 10 for "
         "30-part meshes, ≥ 1.8× on 2 workers)",
-        "| set | trials | full protocol | success | trials/s 1 worker | 2 workers | speed-up "
-        "| 2 rollout threads | speed-up | same results |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| set | trials | full protocol | success | trials/s 1 worker | trials / CPU s | 2 workers "
+        "| speed-up | 2 rollout threads | speed-up | same results | raw MuJoCo µs/step |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in d["sets"]:
         lines.append(
             f"| {r['name']} | {r['trials']} | {r['full_protocol']} | {r['success']} | "
-            f"{r['trials_per_s_1']:.1f} | {r['trials_per_s_workers_2']:.1f} | "
+            f"{r['trials_per_s_1']:.1f} | {r['per_cpu_second']:.1f} | {r['trials_per_s_workers_2']:.1f} | "
             f"{r['speedup_workers_2']:.2f}× | "
-            f"{r['trials_per_s_threads_2']:.1f} | {r['speedup_threads_2']:.2f}× | {r['same_results']} |"
+            f"{r['trials_per_s_threads_2']:.1f} | {r['speedup_threads_2']:.2f}× | {r['same_results']} | "
+            f"{r['raw_us_per_step']:.1f} |"
         )
     lines.append(
-        f"primitives: {d['primitive_per_core']:.1f} trials/s/core, "
+        f"primitives: {d['primitive_per_core']:.1f} trials/s/core "
+        f"({d['primitive_per_cpu_second']:.1f} per CPU s), "
         f"{d['primitive_speedup_workers_2']:.2f}× on 2 workers ({d['primitive_speedup_threads_2']:.2f}× "
-        f"on 2 threads); 30-part mesh: {d['mesh_per_core']:.1f} trials/s/core, "
+        f"on 2 threads); 30-part mesh: {d['mesh_per_core']:.1f} trials/s/core "
+        f"({d['mesh_per_cpu_second']:.1f} per CPU s), "
         f"{d['mesh_speedup_workers_2']:.2f}× ({d['mesh_speedup_threads_2']:.2f}×)"
     )
+    lines += [
+        "",
+        "| part count | parts | trials | full protocol | trials/s 1 worker | trials / CPU s "
+        "| raw MuJoCo µs/step |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for r in d["part_counts"]:
+        lines.append(
+            f"| {r['name']} | {r['parts']} | {r['trials']} | {r['full_protocol']} | {r['per_core']:.1f} | "
+            f"{r['per_cpu_second']:.1f} | {r['raw_us_per_step']:.1f} |"
+        )
     return "\n".join(lines)
 
 

@@ -6,17 +6,20 @@ the object is a free body whose initial pose (the object frame seen from the gri
 only per-trial quantity besides the finger opening. So a batch of trials is a batch of initial
 states under one shared control sequence, which is what `mujoco.rollout` runs natively.
 
-Bodies:
+`build_model` = `model_spec` (the profile's options) + `add_hand` + `add_object`, builders a
+larger model (a scene) can reuse. Bodies:
 
 - ``mocap`` (mocap body, at the world origin): the commanded hand pose; the shake is its motion.
 - ``hand`` (free joint): the palm hulls (mesh geoms of the gripper's hand mesh), welded to
   ``mocap`` by a soft weld equality. The hand keeps real degrees of freedom (rather than being the
   mocap body itself) so contact velocities, and hence friction, see the hand's motion.
-- ``finger1`` / ``finger2`` (slide joints along -y / +y, children of the hand): a pad box and the
-  finger hull (mesh geom of the gripper's finger mesh) less its front `HandSpec.pad_depth`, which
-  the pad covers; the whole hull is a second geom that collides only in ``check_model``, the
-  same model compiled for the pregrasp check. Joint value q = distance of the pad face from the
-  closing plane = opening / 2.
+- ``finger1`` / ``finger2`` (slide joints along -y / +y, children of the hand): the pad (a core
+  box whose face is flat, and capsules rounding its rim at the fingertip and the finger's sides,
+  `pad_geometry`; the rim's friction is a fraction of the face's, as a rubber pad's edge holds
+  less than its face) and the finger hull (mesh geom of the gripper's finger mesh) less its front
+  `HandSpec.pad_depth`, which the pad covers; the whole hull is a second geom that collides only
+  in ``check_model``, the same model compiled for the pregrasp check of objects without an exact
+  mesh. Joint value q = distance of the pad face from the closing plane = opening / 2.
   Each finger has a force-limited integrated-velocity actuator: ctrl is the finger speed (m/s,
   > 0 opens), the actuator's activation is the position target (integrated from ctrl, clamped
   to [-overshoot, max_opening/2]) and the force is clip(kp (act - q) - kv q̇, ±max_force). A
@@ -28,7 +31,8 @@ Bodies:
 
 Contacts: hand geoms (contype 1, conaffinity 2) collide only with object geoms (2, 1), never with
 each other. Object geoms have priority 1, so their friction, solref, solimp and condim govern
-every hand-object contact (MuJoCo would otherwise take the larger friction of the pair).
+every hand-object contact (MuJoCo would otherwise take the larger friction of the pair), except
+at the pads' rims, priority 2, whose reduced friction governs there.
 Gravity is zero; loads are applied as generalized forces on the object's free joint (a world
 force at its centre of mass, since the body frame is there).
 """
@@ -48,14 +52,21 @@ from datagen.errors import ItemError
 
 __all__ = [
     "Box",
+    "HandGeoms",
     "HandSpec",
     "ObjectSpec",
     "PhysicsProfile",
     "TrialModel",
+    "add_hand",
+    "add_object",
     "build_model",
+    "contact_params",
     "hand_spec",
     "mat_to_quat",
+    "model_spec",
     "object_initial_pose",
+    "pad_geometry",
+    "set_check_geometry",
 ]
 
 Vec3 = tuple[float, float, float]

@@ -47,8 +47,12 @@ def objects_stats(record: Record) -> list[str]:
     per_set: Counter[str] = Counter()
     per_family: Counter[str] = Counter()
     extents, masses, vertices = [], [], []
+    parts: dict[str, list[tuple]] = defaultdict(list)  # decomposition -> (parts, phantom, p90, coverage)
     for _, item in iter_items(record, "objects"):
         attrs = item["attrs"]
+        if attrs.get("decomposition") in ("coacd", "vhacd"):  # shards written before lack it
+            fidelity = (attrs["fidelity_phantom"], attrs["fidelity_deviation"][1], attrs["fidelity_coverage"])
+            parts[attrs["decomposition"]].append((attrs["num_parts"], *fidelity))
         per_set[attrs["set"]] += 1
         per_family[attrs["family"] or "(mesh)"] += 1
         extents.append(np.asarray(attrs["extents"], dtype=float))
@@ -72,6 +76,13 @@ def objects_stats(record: Record) -> list[str]:
             f"max {max(masses) * 1000:.1f}"
         )
         lines.append(f"  analysis-mesh vertices: median {int(np.median(vertices))}  max {max(vertices)}")
+    for method, rows in sorted(parts.items()):
+        n, phantom, p90, coverage = np.array(rows, dtype=float).T
+        lines.append(
+            f"  {method} parts of {len(rows)} concave meshes: median {np.median(n):.0f}, max {n.max():.0f}; "
+            f"phantom volume median {np.median(phantom):.1%} max {phantom.max():.1%}; p90 deviation median "
+            f"{np.median(p90) * 1e3:.2f} max {p90.max() * 1e3:.2f} mm; coverage min {coverage.min():.1%}"
+        )
     return lines
 
 

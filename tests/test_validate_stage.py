@@ -4,10 +4,13 @@ from __future__ import annotations
 
 from dataclasses import asdict
 
+import h5py
 import numpy as np
+import pytest
 from conftest import write_manifest
 from datagen.stages.validate import physics_profile, select_trials, spread, trial_protocol
 
+from datagen.errors import ShardError
 from datagen.manifest import load_manifest
 from datagen.physics import PhysicsProfile
 from datagen.record import Record
@@ -75,6 +78,14 @@ def test_pipeline_to_validate_runs_verifies_and_reports(tmp_path):
     for item in trials:
         ds = item["datasets"]
         assert len(ds["pair"]) == 6 and ds["analytic_label"].all()
-        # A sphere grasped through its centre holds: every analytic positive succeeds.
-        assert ds["success"].all(), ds
-    assert "precision vs physics: 100.0%" in dataset_stats(out)
+        # A sphere grasped through its centre holds: every analytic positive succeeds, both ways.
+        assert ds["success"].all() and ds["in_hand"].all() and ds["at_contacts"].all(), ds
+        assert (ds["reason"] == 0).all() and item["attrs"]["num_in_hand"] == 6
+    text = dataset_stats(out)
+    assert "precision vs physics: 100.0%" in text and "in hand 100.0%, at contacts 100.0%" in text
+    # a version-1 validated shard (success = the at-contacts rule, no in_hand) is refused by name
+    shard = next((out / "validated").glob("*.h5"))
+    with h5py.File(shard, "r+") as f:
+        f.attrs["schema_version"] = 1
+    with pytest.raises(ShardError, match=r"datagen.validated version 1 is not supported by this reader"):
+        list(iter_items(Record.load(out), "validate"))
