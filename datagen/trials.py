@@ -471,7 +471,7 @@ def run_trials(
             mid_rel = _relative(tm, x_mid[idx])
             path = _relative(tm, st)  # [n, nB, ...]: the motion at every step
             lin_t, ang_t = _motion((mid_rel[0][:, None], mid_rel[1][:, None]), path)
-            lin, ang = np.nanmax(lin_t, axis=1), np.nanmax(ang_t, axis=1)
+            lin, ang = lin_t.max(axis=1), ang_t.max(axis=1)
             closing = (
                 np.zeros((len(idx), 2))
                 if in_hand_rule

@@ -17,7 +17,15 @@ from datagen.antipodal import analyze_mesh
 from datagen.approach import approach_vectors, bvh_model
 from datagen.errors import ItemError
 from datagen.gripper import Gripper, grasp_frame, load_gripper
-from datagen.physics import PAD_TOLERANCE, HandSpec, ObjectSpec, PhysicsProfile, build_model, hand_spec
+from datagen.physics import (
+    PAD_TOLERANCE,
+    HandSpec,
+    ObjectSpec,
+    PhysicsProfile,
+    build_model,
+    hand_spec,
+    pad_geometry,
+)
 from datagen.pregrasp import mesh_penetration
 from datagen.primitives import primitive_mesh
 from datagen.trials import REASONS, TrialProtocol, _initial_states, run_trials
@@ -204,6 +212,16 @@ def test_hand_colliders_are_the_gripper_meshes() -> None:
         ]
     )
     assert trimesh.proximity.signed_distance(finger, corners).min() > -PAD_TOLERANCE - 1e-6
+    # and so do its rounded rim's capsules (sampled on their surfaces)
+    radius = PhysicsProfile().pad_rim_radius
+    _, axes = pad_geometry(pad, radius)
+    assert len(axes) == 3  # the fingertip edge and the two sides
+    for a, b in axes:
+        capsule = trimesh.creation.capsule(height=np.linalg.norm(b - a), radius=radius, count=[16, 16])
+        pose = trimesh.geometry.align_vectors([0, 0, 1], (b - a) / np.linalg.norm(b - a))
+        pose[:3, 3] = (a + b) / 2
+        surface = trimesh.transform_points(capsule.vertices, pose)
+        assert trimesh.proximity.signed_distance(finger, surface).min() > -PAD_TOLERANCE - 1e-6
     # the dynamics collide the finger hull cut behind the pad, the pregrasp check the whole one
     cut, whole = (m.geom(f"finger2_0{s}").id for s in ("", "_check"))
     assert tm.model.geom_contype[cut] and not tm.model.geom_contype[whole]
