@@ -337,7 +337,7 @@ class PhysicsProfile:
     close_overshoot: float = 0.005  # m the target may pass closed: kp · this ≥ max_force
     multiccd: bool = True  # several contacts for flat convex-convex faces (mesh parts on pads)
     island_discovery: bool = False
-    pad_rim_radius: float = 0.0035  # m; the pads' rounded rim (`pad_geometry`), 0 = sharp box pads
+    pad_rim_radius: float = 0.004  # m; the pads' rounded rim (`pad_geometry`), 0 = sharp box pads
     pad_rim_friction: float = 0.15  # the rim's friction, a fraction of the object's
 
     def as_dict(self) -> dict[str, Any]:
