@@ -484,7 +484,7 @@ def format_calibration(d: dict[str, Any]) -> str:
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     )
     lines = [head] + [_calib_line(r) for r in d["configs"]]
-    names = [c[0] for c in d["cases"]]
+    names = list(dict.fromkeys(n for r in d["configs"] for n in r["cases"]))  # household names vary
     lines += [
         "",
         "In hand / simulated trials per case (pregrasp collisions left out):",

@@ -287,31 +287,31 @@ class PhysicsProfile:
     """MuJoCo solver and contact settings of the grasp trials (calibration: docs/calibration.md).
 
     The calibration (`datagen.bench_validate.run_calibration`) ran cone × impratio (1, 10, 30) ×
-    noslip × timestep (1-4 ms) on primitives of the paper's sizes against outcomes rigid-body
-    Coulomb physics predicts: analytic positives, the grasp analysis' own positives on ellipsoids
-    (must hold), analytic negatives across box edges and cylinder rims (must fail), wedge contacts
-    at the pad rim with tan α = μ/2 (hold) or 2μ (slip), and a steel cube whose friction bound
-    2 μ F is 0.8× / 2.5× its weight. Every setting holds the face, centre and axis positives and
-    drops every load-limited and 2μ-wedge case; they differ on:
+    noslip × timestep (1-4 ms) and pad-rim variants on primitives of the paper's sizes against
+    outcomes rigid-body Coulomb physics predicts (analytic positives, the grasp analysis' own
+    positives on ellipsoids: held; analytic negatives across box edges and cylinder rims: not held
+    at their contacts; a steel cube whose friction bound 2 μ F is 0.8× / 2.5× its weight), on the
+    pad-offset pinch against an independent soft-contact reference, and on the analysis'
+    positives of the household mug and duck:
 
     - ``impratio`` 10: MuJoCo's friction is soft, so a held contact creeps under a steady load,
-      the faster the lighter the object. At 1 the analysis' off-centre ellipsoid positives creep
-      15-30° out of the pinch during the loads and shake (brittle); at 10 the 4×6×8 cm ones all
-      hold; at 30 every positive holds, but so do grasps across a cylinder's rim and across a
-      cube's edges, which the labels treat as negatives (optimistic; noslip does the same).
-    - ``cone`` elliptic: the exact Coulomb cone (the pyramid is up to 1/√2 narrower along its
-      diagonals), 4 rows per condim-4 contact instead of 6. ``noslip_iterations`` 0: noslip
-      stops the creep but holds the rim grasps, and costs 30-40 % more; pyramidal + impratio 30
-      + noslip 10 is the one setting holding every positive and no negative, at 37 % more time.
-    - ``timestep`` 3 ms, implicitfast, Newton: the same labels as 1 and 2 ms at 1/3 and 2/3 of
-      their cost; the pads sink up to 1.37 mm into a Ø 1 cm cylinder (0.85 mm at 2 ms, 2.39 mm at
-      4 ms), within the 2 mm by which the finger hulls sit behind the pads
-      (`HandSpec.pad_depth`), so the pad alone carries the squeeze.
+      the faster the lighter the object. At 1 the analysis' off-centre positives creep out of the
+      pinch (84 % of primitive positives, 65 % of household ones held); at 30 or with noslip the
+      creep stops, but so does the slip of contacts at the pads' weak rim (6-9 mm off the pad
+      centre held 72-94 % against the reference's 44 %).
+    - ``cone`` elliptic: the exact Coulomb cone; the pyramid holds 10-69 % of the household
+      positives. ``noslip_iterations`` 0: noslip costs 26 % more time and holds the rim contacts.
+    - ``timestep`` 3 ms, implicitfast, Newton: the offset fall-off and household rates of 2 and
+      4 ms within 0.04 / 4 %; the pads sink ≤ 0.96 mm into the positives, within the 2 mm by which
+      the finger hulls sit behind the pads (`HandSpec.pad_depth`).
+    - Pads: ``pad_rim_radius`` 4 mm, ``pad_rim_friction`` 0.15: held 100 / 94 / 44 / 17 / 0 % at
+      0-3 / 3-6 / 6-9 / 9-12 / 12-15 mm off the pad centre (reference 100 / 89 / 44 / 9 / 0 %);
+      sharp box pads held 100 / 100 / 94 / 78 / 44 %, a rounded rim at full friction nearly as
+      much (a 15-25° rim contact is inside the μ = 1 cone): the rim's weakness does it.
     - Contacts: ``contact_timeconst`` = 2·timestep (the stiffest MuJoCo allows) and ``solimp``
       dmax 0.999: with MuJoCo's default soft contact (0.02 s, 0.95) a 70 N squeeze drives the
-      pads ~15 mm into a 1 g cube (penetration scales with the object's inverse mass); these
-      keep it < 1.4 mm. ``condim`` 4 with torsional friction μ·``torsion_radius`` (a soft pad's
-      contact patch), ``margin`` 0.
+      pads ~15 mm into a 1 g cube (penetration scales with the object's inverse mass). ``condim``
+      4 with torsional friction μ·``torsion_radius`` (a soft pad's contact patch), ``margin`` 0.
     - ``island_discovery`` off: a trial is one island, discovering it is ~10% of a step.
     """
 
@@ -577,7 +577,7 @@ def pad_geometry(pad: Box, rim_radius: float) -> tuple[Box, list[tuple[np.ndarra
     lo[0] += rim_radius
     hi[0] -= rim_radius
     hi[2] -= rim_radius
-    core = Box(tuple((hi - lo) / 2), tuple((hi + lo) / 2))
+    core = Box(tuple(float(v) for v in (hi - lo) / 2), tuple(float(v) for v in (hi + lo) / 2))
     y = pad.lo[1] + rim_radius
     tip = [np.array([lo[0], y, hi[2]]), np.array([hi[0], y, hi[2]])]
     sides = [[np.array([x, y, lo[2]]), np.array([x, y, hi[2]])] for x in (lo[0], hi[0])]
