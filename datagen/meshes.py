@@ -14,7 +14,6 @@ import contextlib
 import math
 import os
 import sys
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -781,12 +780,11 @@ def decomposition_fidelity(mesh: trimesh.Trimesh, parts: list[np.ndarray]) -> Fi
 class Decomposition:
     """Convex parts of an object for physics and how they were made: `method` ("coacd",
     "vhacd", "convex" for a mesh that is its own hull, "primitive" for an exact shape with no
-    parts), their `fidelity` to the mesh and the `seconds` the decomposition took."""
+    parts) and their `fidelity` to the mesh."""
 
     parts: list[np.ndarray] = field(default_factory=list)
     method: str = "primitive"
     fidelity: Fidelity = field(default_factory=Fidelity)
-    seconds: float = 0.0
 
 
 def decompose(mesh: trimesh.Trimesh, *, work_dir: Path, source: str = "", **settings) -> Decomposition:
@@ -794,11 +792,9 @@ def decompose(mesh: trimesh.Trimesh, *, work_dir: Path, source: str = "", **sett
     one: the same surface with fewer faces) and their `decomposition_fidelity`; `settings` are
     `convex_parts`' (method, coacd_threshold, coacd_max_parts, vhacd_resolution, vhacd_max_hulls)."""
     surface = mesh.metadata.get("surface", mesh)
-    started = time.perf_counter()
     parts = convex_parts(surface, work_dir=work_dir, source=source, **settings)
-    seconds = time.perf_counter() - started
     method = "convex" if _is_convex(surface) else settings.get("method", "coacd")
-    return Decomposition(parts, method, decomposition_fidelity(surface, parts), seconds)
+    return Decomposition(parts, method, decomposition_fidelity(surface, parts))
 
 
 def pack_parts(parts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
