@@ -116,7 +116,7 @@ class Gripper:
         """
         points = []
         for part, pose in zip(self.parts, self.part_poses(opening), strict=True):
-            dense = lattice_points(part.mesh.triangles, spacing / 2)
+            dense = _lattice_points(part.mesh.triangles, spacing / 2)
             cells = np.floor(dense / spacing).astype(np.int64)
             cells -= cells.min(0)
             key = np.ravel_multi_index(cells.T, cells.max(0) + 1)
@@ -126,7 +126,7 @@ class Gripper:
         return np.concatenate(points)
 
 
-def lattice_points(triangles: np.ndarray, step: float) -> np.ndarray:
+def _lattice_points(triangles: np.ndarray, step: float) -> np.ndarray:
     """Points of a barycentric lattice on each triangle [T,3,3], n divisions with max edge / n ≤ step."""
     edges = np.linalg.norm(triangles - np.roll(triangles, 1, axis=1), axis=2).max(1)
     divisions = np.maximum(np.ceil(edges / step), 1).astype(int)

@@ -780,7 +780,7 @@ def decomposition_fidelity(mesh: trimesh.Trimesh, parts: list[np.ndarray]) -> Fi
 class Decomposition:
     """Convex parts of an object for physics and how they were made: `method` ("coacd",
     "vhacd", "convex" for a mesh that is its own hull, "primitive" for an exact shape with no
-    parts) and their `fidelity` to the mesh."""
+    parts, "given" for parts passed in unmeasured) and their `fidelity` to the mesh."""
 
     parts: list[np.ndarray] = field(default_factory=list)
     method: str = "primitive"

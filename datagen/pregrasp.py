@@ -6,9 +6,12 @@ would flag grasps whose fingers clear the object). So the open hand's colliders,
 hulls of `HandSpec` (palm hulls, whole finger hulls), are tested against the mesh itself:
 python-fcl finds the poses where the surfaces cross, and the penetration depth of those is the
 deepest point of either body inside the other, measured on the mesh vertices (against the hull
-planes) and on points every `SAMPLE_SPACING` over the hulls' surfaces (against the mesh's signed
-distance, Open3D). A pose with a hull wholly inside the mesh or the mesh wholly inside a hull has
-no crossing; it is caught by the hull vertices' signed distances and by one mesh vertex.
+planes) and on the hulls' vertices and points every `SAMPLE_SPACING` along their edges (against
+the mesh's signed distance, Open3D). A hull's face can reach into the mesh only where mesh
+vertices lie inside the hull or across a mesh face it meets edge first, so these points see the
+deepest intrusion up to the mesh's edge length. A pose with a hull wholly inside the mesh or the
+mesh wholly inside a hull has no crossing; it is caught by the hull vertices' signed distances
+and by one mesh vertex.
 
 Frames: the hulls are posed as in `datagen.physics` (palm hulls in the gripper frame; finger 2's
 frame at y = +opening/2, finger 1's turned 180° about z at y = -opening/2); grasp frames are in
@@ -23,24 +26,28 @@ import open3d as o3d
 from scipy.spatial import ConvexHull, cKDTree
 
 from datagen.approach import bvh_model
-from datagen.gripper import lattice_points
 from datagen.physics import HandSpec
 
 __all__ = ["SAMPLE_SPACING", "mesh_penetration"]
 
-#: Spacing (m) of the points sampled over the hulls' surfaces for the penetration depth.
+#: Spacing (m) of the points sampled along the hulls' edges for the penetration depth.
 SAMPLE_SPACING = 5e-4
 
 
 class _Hull:
-    """One hand hull in its part frame: vertices, face planes (n·p + c ≤ 0 inside), surface points,
-    its BVH, and where it rides (`finger` 0: the palm, ±1: finger 2 / finger 1)."""
+    """One hand hull in its part frame: vertices, face planes (n·p + c ≤ 0 inside), points along
+    its edges, its BVH, and where it rides (`finger` 0: the palm, ±1: finger 2 / finger 1)."""
 
     def __init__(self, vertices: np.ndarray, finger: int):
         qh = ConvexHull(vertices)
         self.vertices = qh.points[qh.vertices]
         self.planes = qh.equations
-        self.points = np.concatenate([lattice_points(qh.points[qh.simplices], SAMPLE_SPACING), self.vertices])
+        edges = np.unique(np.sort(qh.simplices[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1), axis=0)
+        a, b = qh.points[edges[:, 0]], qh.points[edges[:, 1]]
+        steps = np.maximum(1, np.ceil(np.linalg.norm(b - a, axis=1) / SAMPLE_SPACING)).astype(int)
+        t = np.concatenate([np.arange(n) / n for n in steps])
+        start = np.repeat(np.arange(len(edges)), steps)
+        self.points = np.concatenate([a[start] + t[:, None] * (b - a)[start], self.vertices])
         self.centre = self.vertices.mean(0)
         self.radius = float(np.linalg.norm(self.vertices - self.centre, axis=1).max())
         self.bvh = bvh_model(qh.points, qh.simplices)
