@@ -413,8 +413,10 @@ def test_pregrasp_is_judged_against_the_exact_mesh() -> None:
     assert mesh_penetration(hand, cup.vertices, cup.faces, frames, hand.opening([0.005]))[0] == 0.0
     r = run_trials(exact, grasp_at(y), protocol=SHORT)
     assert not r["pregrasp_collision"][0] and not r["diverged"][0], reason(r)
-    # judged against convex parts with a phantom layer (here: the cup's hull, filling the cavity,
-    # as an inflating decomposition does in part) the same grasp would be a collision
+    # parts with a phantom layer (here the cup's hull, filling the cavity, as an inflating
+    # decomposition does in part): the mesh still decides, where the parts alone flag the grasp
+    phantom = ObjectSpec.from_parts([cup.convex_hull.vertices], vertices=cup.vertices, faces=cup.faces)
+    assert not run_trials(phantom, grasp_at(y), protocol=SHORT)["pregrasp_collision"][0]
     hull_only = ObjectSpec.from_parts([cup.convex_hull.vertices])
     assert run_trials(hull_only, grasp_at(y), protocol=SHORT)["pregrasp_collision"][0]
     # 2 mm further the finger is 1.5 mm inside the real wall: flagged (tolerance 1 mm)
