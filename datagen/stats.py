@@ -47,8 +47,12 @@ def objects_stats(record: Record) -> list[str]:
     per_set: Counter[str] = Counter()
     per_family: Counter[str] = Counter()
     extents, masses, vertices = [], [], []
+    parts: dict[str, list[tuple]] = defaultdict(list)  # decomposition -> (parts, phantom, p90, coverage)
     for _, item in iter_items(record, "objects"):
         attrs = item["attrs"]
+        if attrs.get("decomposition") in ("coacd", "vhacd"):  # shards written before lack it
+            fidelity = (attrs["fidelity_phantom"], attrs["fidelity_deviation"][1], attrs["fidelity_coverage"])
+            parts[attrs["decomposition"]].append((attrs["num_parts"], *fidelity))
         per_set[attrs["set"]] += 1
         per_family[attrs["family"] or "(mesh)"] += 1
         extents.append(np.asarray(attrs["extents"], dtype=float))
@@ -72,6 +76,13 @@ def objects_stats(record: Record) -> list[str]:
             f"max {max(masses) * 1000:.1f}"
         )
         lines.append(f"  analysis-mesh vertices: median {int(np.median(vertices))}  max {max(vertices)}")
+    for method, rows in sorted(parts.items()):
+        n, phantom, p90, coverage = np.array(rows, dtype=float).T
+        lines.append(
+            f"  {method} parts of {len(rows)} concave meshes: median {np.median(n):.0f}, max {n.max():.0f}; "
+            f"phantom volume median {np.median(phantom):.1%} max {phantom.max():.1%}; p90 deviation median "
+            f"{np.median(p90) * 1e3:.2f} max {p90.max() * 1e3:.2f} mm; coverage min {coverage.min():.1%}"
+        )
     return lines
 
 
@@ -125,8 +136,15 @@ def validate_stats(record: Record) -> list[str]:
     groups = _groups(record)
     fraction = record.manifest["validate"]["negative_fraction"]
     table: dict[tuple[str, str], np.ndarray] = defaultdict(lambda: np.zeros(4, int))
+    verdicts = np.zeros(4, int)  # trials, in hand, at contacts, pregrasp collisions
+    turned: list[np.ndarray] = []
     for key, item in iter_items(record, "validate"):
         ds = item["datasets"]
+        verdicts += [
+            len(ds["pair"]),
+            *(ds[k].sum() for k in ("in_hand", "at_contacts", "pregrasp_collision")),
+        ]
+        turned.append(ds["closing_angular"][ds["in_hand"]])
         pairs, first = np.unique(ds["pair"], return_index=True)
         num_pairs = int(pairs[-1]) + 1 if len(pairs) else 0
         valid = physics_verdict(num_pairs, ds["pair"], ds["success"], "all")[pairs] == VALID
@@ -138,7 +156,16 @@ def validate_stats(record: Record) -> list[str]:
             (valid & ~analytic).sum(),
         ]
     total = sum(table.values(), np.zeros(4, int))
-    lines = ["validate: physics-valid pairs (all tried approaches held)"]
+    rule = record.manifest["validate"]["success_rule"]
+    trials, in_hand, at_contacts, pregrasp = verdicts
+    rates = f"in hand {_rate(in_hand, trials)}, at contacts {_rate(at_contacts, trials)}"
+    lines = [f"validate: {trials} trials, {rates}"]
+    closing = np.concatenate(turned) if turned else np.zeros(0)
+    if len(closing):
+        deg = np.degrees(np.percentile(closing, [50, 90]))
+        lines.append(f"  closing rotation of trials in hand: median {deg[0]:.1f}°, p90 {deg[1]:.1f}°")
+    lines.append(f"  pregrasp collisions: {pregrasp}; physics label (success_rule): {rule}")
+    lines.append("  physics-valid pairs (all tried approaches held):")
     lines.append(f"  {'set / family':32s} {'positives':>9s} {'valid':>7s} {'negatives':>9s} {'valid':>7s}")
     for (set_name, family), (npos, vpos, nneg, vneg) in sorted(table.items()):
         lines.append(
