@@ -68,8 +68,9 @@ def contact_pairs(
     vertex finds its p2). Pairs with 0 < w ≤ max_width are kept.
 
     Returns p1, p2, n1 (unit vertex normal), n2 (unit normal of the hit face) [N,3] float64,
-    width [N], vertex [N] (source vertex), face [N] (hit face), and counts: `degenerate_normals`
-    (vertices with a zero or non-finite normal, skipped), `no_hit`, `too_wide`.
+    width [N], vertex [N] (source vertex), face [N] (hit face); `skipped`, the vertices [K] int32
+    that gave no pair by reason: `degenerate_normals` (a zero or non-finite normal), `no_hit` (the
+    ray left the mesh: an open surface), `too_wide` (w > max_width); and their `counts`.
     """
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
@@ -91,6 +92,11 @@ def contact_pairs(
     # p1 lies `offset` behind the ray origin on the same line.
     width = t + offset
     keep = hit & (width > 0) & (width <= max_width)
+    skipped = {
+        "degenerate_normals": np.flatnonzero(~valid).astype(np.int32),
+        "no_hit": vertex[~hit].astype(np.int32),
+        "too_wide": vertex[hit & (width > max_width)].astype(np.int32),
+    }
     p2 = origins[keep] - t[keep, None] * n1[keep]
     return {
         "p1": vertices[vertex[keep]],
@@ -100,11 +106,8 @@ def contact_pairs(
         "width": width[keep],
         "vertex": vertex[keep],
         "face": face[keep],
-        "counts": {
-            "degenerate_normals": int((~valid).sum()),
-            "no_hit": int((~hit).sum()),
-            "too_wide": int((hit & (width > max_width)).sum()),
-        },
+        "skipped": skipped,
+        "counts": {reason: len(indices) for reason, indices in skipped.items()},
     }
 
 
@@ -202,8 +205,12 @@ def analyze_mesh(
     max_width defaults to the gripper's max opening. Returns the arrays of the grasps shard:
     p1, p2, n1, n2, approach0 [N,3] float32, width, score [N] float32, free [N,A] bool (the open
     gripper at approach k misses the mesh), label [N] bool (score ≥ threshold and some approach
-    free), vertex [N] int32, and `counts` (int): degenerate_normals, no_hit, too_wide, pairs,
-    positive.
+    free), vertex [N] int32; `skipped`, the vertices [K] int32 that gave no pair, by reason
+    (`contact_pairs`); and `counts` (int): degenerate_normals, no_hit, too_wide, pairs, positive.
+
+    The first call for a gripper and `num_approaches` builds the gripper's free-mask tables
+    (`datagen.approach.prepare_gripper`, about 1-1.5 s) and keeps them for the process; call
+    `prepare_gripper` beforehand to keep that out of a timing.
     """
     pairs = contact_pairs(
         vertices, faces, vertex_normals, max_width=gripper.max_opening if max_width is None else max_width
@@ -224,5 +231,6 @@ def analyze_mesh(
         "free": free,
         "label": label,
         "vertex": pairs["vertex"].astype(np.int32),
+        "skipped": pairs["skipped"],
         "counts": {**pairs["counts"], "pairs": int(len(score)), "positive": int(label.sum())},
     }

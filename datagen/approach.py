@@ -759,6 +759,25 @@ def collides_fcl(
     return out
 
 
+def grasp_collides(
+    gripper: Gripper,
+    mesh_vertices: np.ndarray,
+    mesh_faces: np.ndarray,
+    p1: np.ndarray,
+    p2: np.ndarray,
+    approach: np.ndarray,
+) -> np.ndarray:
+    """[N] bool: the gripper at grasp i (contacts p1[i], p2[i], approach[i], each [N,3] or [3], ⊥
+    g), open at min(w + margin, max) as every stage opens it, touches the mesh (python-fcl).
+
+    One pose per grasp, object frame, metres. For approach k of an analysed pair, take
+    `approach_vector(p2 - p1, approach0, k, A)`.
+    """
+    p1, p2, approach = (np.atleast_2d(np.asarray(a, dtype=np.float64)) for a in (p1, p2, approach))
+    openings = gripper.opening(np.linalg.norm(p2 - p1, axis=1))
+    return collides_fcl(gripper, mesh_vertices, mesh_faces, grasp_frame(p1, p2, approach), openings)
+
+
 def free_mask_fcl(
     gripper: Gripper,
     mesh_vertices: np.ndarray,
@@ -769,10 +788,9 @@ def free_mask_fcl(
     num_approaches: int = 64,
 ) -> np.ndarray:
     """Reference [N,A] bool free mask with python-fcl, one collide call per part and pose (slow)."""
-    frames = approach_frames(p1, p2, approach0, num_approaches).reshape(-1, 4, 4)
-    openings = np.repeat(
-        gripper.opening(np.linalg.norm(np.asarray(p2) - np.asarray(p1), axis=1)), num_approaches
-    )
-    return ~collides_fcl(gripper, mesh_vertices, mesh_faces, frames, openings).reshape(
+    p1, p2 = np.asarray(p1, dtype=np.float64), np.asarray(p2, dtype=np.float64)
+    a = approach_vectors(p2 - p1, approach0, num_approaches).reshape(-1, 3)
+    repeat = functools.partial(np.repeat, repeats=num_approaches, axis=0)
+    return ~grasp_collides(gripper, mesh_vertices, mesh_faces, repeat(p1), repeat(p2), a).reshape(
         len(p1), num_approaches
     )

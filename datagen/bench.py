@@ -10,14 +10,7 @@ from pathlib import Path
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")  # one core, before numpy and Open3D start their pools
 
-from datagen.objectsets import build_object, enumerate_set  # noqa: E402
-from datagen.schemas import load_layout  # noqa: E402
-
-
-def _object_params() -> dict:
-    """The objects stage's manifest defaults (schemas/manifest.v1.json), as `build_object` takes them."""
-    fields = load_layout("manifest", 1)["fields"]["objects"]["fields"]
-    return {name: spec["default"] for name, spec in fields.items() if name not in ("shard_size", "sets")}
+from datagen.objectsets import build_object, enumerate_set, object_defaults  # noqa: E402
 
 
 def bench_objects() -> str:
@@ -25,7 +18,7 @@ def bench_objects() -> str:
     procedural); then the decompositions' fidelity and cost per set (`datagen.bench_decomposition`)."""
     from datagen.bench_decomposition import format_fidelity, run_fidelity
 
-    params = _object_params()
+    params = object_defaults()
     lines = [
         f"bench objects (one core, manifest defaults: {params['max_edge'] * 1000:g} mm edges, "
         f"{params['decomposition']} decomposition)"

@@ -17,7 +17,7 @@ import numpy as np
 
 from datagen.errors import ItemError
 from datagen.meshes import DECOMPOSITIONS
-from datagen.objectsets import build_object, enumerate_set
+from datagen.objectsets import build_object, enumerate_set, object_defaults
 
 __all__ = ["format_fidelity", "run_fidelity"]
 
@@ -32,9 +32,8 @@ def run_fidelity(
     each object built by `build_object` with the objects stage's defaults once per decomposition
     method; `seconds` is the CPU time of the whole build (load, repair, remesh, decomposition,
     fidelity measure), what the objects stage spends per object."""
-    from datagen.bench import _object_params
 
-    params = _object_params()
+    params = object_defaults()
     rows, failed = [], []
     for builtin, limit in sets:
         for source in enumerate_set({"name": builtin, "builtin": builtin, "limit": limit}, Path.cwd()):

@@ -309,8 +309,7 @@ def household_object(object_id: str, decomposition: str = "coacd") -> tuple[Obje
     import tempfile
     from pathlib import Path
 
-    from datagen.bench import _object_params
-    from datagen.objectsets import build_object, enumerate_set
+    from datagen.objectsets import build_object, enumerate_set, object_defaults
 
     source = next(
         s
@@ -319,7 +318,7 @@ def household_object(object_id: str, decomposition: str = "coacd") -> tuple[Obje
     )
     with tempfile.TemporaryDirectory() as tmp:
         item = build_object(
-            source, work_dir=Path(tmp), **{**_object_params(), "decomposition": decomposition}
+            source, work_dir=Path(tmp), **{**object_defaults(), "decomposition": decomposition}
         )
     return ObjectSpec.from_item(item, name=object_id), item
 

@@ -10,10 +10,7 @@ source) name and says what is wrong.
 
 from __future__ import annotations
 
-import contextlib
 import math
-import os
-import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -22,6 +19,8 @@ import trimesh
 
 from datagen.errors import ItemError
 from datagen.manifest import canonical_json
+from datagen.quiet import import_pybullet, redirect_fd
+from datagen.schemas import section_defaults
 
 __all__ = [
     "BODY_WELD_GAP",
@@ -29,10 +28,7 @@ __all__ = [
     "CONVEX_TOLERANCE",
     "DECOMPOSITIONS",
     "Decomposition",
-    "MAX_REPAIR_FRACTION",
     "HOLE_FRACTION",
-    "MAX_INPUT_FACES",
-    "MAX_REMESHED_FACES",
     "MIN_EXTENT",
     "MIN_VOLUME",
     "SUPPORTED_SUFFIXES",
@@ -49,10 +45,6 @@ __all__ = [
 ]
 
 SUPPORTED_SUFFIXES = (".obj", ".stl", ".ply", ".glb")
-#: Input meshes above this many faces are refused outright (memory); settable per call.
-MAX_INPUT_FACES = 10_000_000
-#: Cap on the face count after remeshing to the edge length; settable per call.
-MAX_REMESHED_FACES = 400_000
 #: Below these the object is flat or empty (m³, m).
 MIN_VOLUME = 1e-9
 MIN_EXTENT = 1e-4
@@ -282,9 +274,6 @@ BODY_WELD_GAP = 1e-5
 #: Holes with a perimeter up to this fraction of the bounding-box diagonal are capped.
 HOLE_FRACTION = 0.5
 
-#: Default `prepare_mesh` tolerance: hole fills that could change the volume by more fail.
-MAX_REPAIR_FRACTION = 0.01
-
 
 def _close(mesh: trimesh.Trimesh, source: str) -> tuple[trimesh.Trimesh, Repair]:
     """Make the mesh watertight with outward normals, or raise ItemError; and what was filled."""
@@ -366,15 +355,19 @@ def _close_parts(
 def prepare_mesh(
     mesh: trimesh.Trimesh,
     *,
-    source: str,
-    scale: float,
-    max_edge: float,
-    max_faces: int,
-    max_input_faces: int = MAX_INPUT_FACES,
-    max_remeshed_faces: int = MAX_REMESHED_FACES,
-    max_repair_fraction: float = MAX_REPAIR_FRACTION,
+    source: str = "mesh",
+    scale: float = 1.0,
+    max_edge: float | None = None,
+    max_faces: int | None = None,
+    max_input_faces: int | None = None,
+    max_remeshed_faces: int | None = None,
+    max_repair_fraction: float | None = None,
 ) -> trimesh.Trimesh:
     """Scale to metres, clean, decimate, close and remesh a mesh for analysis.
+
+    A limit left None takes the objects stage's default (the manifest schema's [objects] keys of
+    the same names, `datagen.schemas.section_defaults("objects")`); `source` names the mesh in
+    errors.
 
     Steps: ``vertices * scale``; merge vertices, drop degenerate/duplicate faces; if there are
     more than ``max_faces`` faces, decimate to ``max_faces`` (Open3D) *before* remeshing; refuse
@@ -393,6 +386,17 @@ def prepare_mesh(
     ``max_repair_fraction``: refuse a mesh whose hole fills could change its volume by more than
     this fraction (`Repair.volume` / volume): a repair that guesses the shape.
     """
+    given = {
+        "max_edge": max_edge,
+        "max_faces": max_faces,
+        "max_input_faces": max_input_faces,
+        "max_remeshed_faces": max_remeshed_faces,
+        "max_repair_fraction": max_repair_fraction,
+    }
+    defaults = section_defaults("objects")
+    max_edge, max_faces, max_input_faces, max_remeshed_faces, max_repair_fraction = (
+        defaults[name] if value is None else value for name, value in given.items()
+    )
     if not (math.isfinite(scale) and scale > 0):
         raise ItemError(f"{source}: scale must be a positive number, got {scale}")
     if not max_edge > 0 or max_faces < 4:
@@ -473,20 +477,6 @@ def sorted_extents(mesh: trimesh.Trimesh) -> np.ndarray:
 
 # --------------------------------------------------------------------------------------------
 # convex decomposition
-
-
-@contextlib.contextmanager
-def _stdout_to(path: Path):
-    """Send the process's C-level stdout to ``path`` (V-HACD prints its progress there)."""
-    sys.stdout.flush()
-    saved = os.dup(1)
-    with open(path, "wb") as log:
-        os.dup2(log.fileno(), 1)
-        try:
-            yield
-        finally:
-            os.dup2(saved, 1)
-            os.close(saved)
 
 
 def _write_obj(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
@@ -592,8 +582,7 @@ def vhacd_parts(
     output and the V-HACD log are written to ``work_dir``. Voxels inflate concave shapes: a
     layer over the surface (docs/calibration.md), so `coacd_parts` is the default.
     """
-    import pybullet
-
+    pybullet = import_pybullet()
     name = source or "mesh"
     if max_hulls < 1:
         raise ValueError(f"max_hulls must be >= 1, got {max_hulls}")
@@ -606,7 +595,7 @@ def vhacd_parts(
     dst.unlink(missing_ok=True)
     _write_obj(src, mesh.vertices, mesh.faces)
     depth = max(1, int(math.ceil(math.log2(max_hulls))))
-    with _stdout_to(work_dir / "vhacd_stdout.txt"):
+    with redirect_fd(1, work_dir / "vhacd_stdout.txt"):  # V-HACD prints its progress there
         pybullet.vhacd(
             str(src), str(dst), str(work_dir / "vhacd_log.txt"), resolution=int(resolution), depth=depth
         )

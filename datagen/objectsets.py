@@ -19,16 +19,17 @@ import hashlib
 import json
 import math
 import re
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import trimesh
 
 from datagen.errors import ItemError, ManifestError
 from datagen.manifest import canonical_json
 from datagen.meshes import (
-    COACD_THRESHOLD,
-    MAX_REPAIR_FRACTION,
     SUPPORTED_SUFFIXES,
     decompose,
     load_mesh,
@@ -37,6 +38,7 @@ from datagen.meshes import (
     sorted_extents,
 )
 from datagen.primitives import primitive_extents, primitive_mesh, primitive_table, scale_primitive
+from datagen.schemas import section_defaults
 from datagen.shards import file_sha256
 
 __all__ = [
@@ -45,6 +47,8 @@ __all__ = [
     "ObjectSource",
     "build_object",
     "enumerate_set",
+    "object_defaults",
+    "prepare_object",
     "pybullet_data_dir",
 ]
 
@@ -231,7 +235,7 @@ def _folder(name: str, folder: Path, scale: float, fit: float) -> list[ObjectSou
     return out
 
 
-def _check_graspable(extents: np.ndarray, src: ObjectSource, path: Path, scale: float) -> None:
+def _check_graspable(extents: np.ndarray, set_name: str, source: str | Path, scale: float) -> None:
     """Refuse a mesh whose largest extent (m, after scaling) is outside `GRASPABLE_EXTENT`.
 
     Far outside it, the file is almost surely in other units than metres (a 120 mm mug stored in
@@ -242,8 +246,8 @@ def _check_graspable(extents: np.ndarray, src: ObjectSource, path: Path, scale: 
         return
     sizes = " x ".join(f"{e:.3g}" for e in extents)
     raise ItemError(
-        f"{path}: {sizes} m at scale {scale:g}, outside the graspable range {low * 1000:g} mm to "
-        f"{high:g} m (the file is probably in other units): set `scale` of the set {src.set!r} in "
+        f"{source}: {sizes} m at scale {scale:g}, outside the graspable range {low * 1000:g} mm to "
+        f"{high:g} m (the file is probably in other units): set `scale` of the set {set_name!r} in "
         "the manifest's [[objects.sets]] (e.g. scale = 0.001 for a file in millimetres), or its "
         "fit_middle_extent"
     )
@@ -289,45 +293,107 @@ def enumerate_set(spec: dict, base_dir: Path) -> list[ObjectSource]:
     return [items[i] for i in _spread(len(items), limit)]
 
 
-def build_object(
-    src: ObjectSource,
+def object_defaults() -> dict[str, Any]:
+    """The objects stage's parameters with the manifest schema's defaults (its [objects] section
+    less `shard_size` and `sets`): what `build_object` and `prepare_object` take."""
+    defaults = section_defaults("objects")
+    del defaults["shard_size"]
+    return defaults
+
+
+def _stage_params(params: dict[str, Any]) -> dict[str, Any]:
+    """`params` over `object_defaults`, refusing names the objects stage does not have."""
+    defaults = object_defaults()
+    unknown = sorted(set(params) - set(defaults))
+    if unknown:
+        raise ValueError(f"unknown objects parameter(s) {unknown}; known: {sorted(defaults)}")
+    return {**defaults, **params}
+
+
+def prepare_object(
+    mesh: trimesh.Trimesh,
     *,
-    max_edge: float,
-    max_faces: int,
-    density: float,
-    friction: float,
-    vhacd_resolution: int,
-    vhacd_max_hulls: int,
-    work_dir: Path,
-    max_input_faces: int | None = None,
-    max_remeshed_faces: int | None = None,
-    decomposition: str = "coacd",
-    coacd_threshold: float = COACD_THRESHOLD,
-    coacd_max_parts: int = 0,
-    max_repair_fraction: float = MAX_REPAIR_FRACTION,
+    object_id: str = "mesh",
+    set_name: str = "",
+    source: str = "in-memory mesh",
+    source_sha256: str | None = None,
+    scale: float = 1.0,
+    axis_scale: tuple[float, float, float] = (1.0, 1.0, 1.0),
+    work_dir: Path | None = None,
+    **params: Any,
 ) -> dict:
+    """An objects-shard item of an in-memory mesh, made exactly as the objects stage makes one of a
+    mesh file: the graspable-size check, `prepare_mesh` (clean, close, repair within
+    `max_repair_fraction`, unite, remesh to `max_edge`), `decompose` (CoACD by default) and
+    `object_record` (mass from density, fidelity and repair attributes).
+
+    `mesh` in its own frame and units; `scale` takes it to metres (the mesh is not modified).
+    `params`: any key of the manifest's [objects] section (max_edge, max_faces, density, friction,
+    decomposition, coacd_threshold, ...); the others take the schema's defaults (`object_defaults`).
+    `source_sha256` defaults to the sha256 of the mesh's float64 vertices and int64 faces. Raises
+    `ItemError` naming `source` for a mesh the stage would record as failed.
+    """
+    p = _stage_params(params)
+    _check_graspable(sorted_extents(mesh) * scale, set_name, source, scale)
+    if source_sha256 is None:
+        h = hashlib.sha256(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
+        h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())
+        source_sha256 = h.hexdigest()
+    prepared = prepare_mesh(
+        mesh,
+        source=source,
+        scale=scale,
+        max_edge=p["max_edge"],
+        max_faces=p["max_faces"],
+        max_input_faces=p["max_input_faces"],
+        max_remeshed_faces=p["max_remeshed_faces"],
+        max_repair_fraction=p["max_repair_fraction"],
+    )
+    with tempfile.TemporaryDirectory(prefix="datagen-objects-") as tmp:
+        parts = decompose(
+            prepared,
+            method=p["decomposition"],
+            coacd_threshold=p["coacd_threshold"],
+            coacd_max_parts=p["coacd_max_parts"],
+            vhacd_resolution=p["vhacd_resolution"],
+            vhacd_max_hulls=p["vhacd_max_hulls"],
+            work_dir=Path(work_dir or tmp) / object_id,
+            source=source,
+        )
+    return object_record(
+        prepared,
+        object_id=object_id,
+        set_name=set_name,
+        source=source,
+        source_sha256=source_sha256,
+        scale=scale,
+        density=p["density"],
+        friction=p["friction"],
+        primitive=None,
+        parts=parts,
+        axis_scale=axis_scale,
+    )
+
+
+def build_object(src: ObjectSource, *, work_dir: Path | None = None, **params: Any) -> dict:
     """Build one object into its shard item (`datagen.meshes.object_record`).
 
+    `params`: the manifest's [objects] keys, defaults from the schema (`object_defaults`).
     Primitives: the exact shape meshed by `primitive_mesh`, no decomposition (physics uses the
     shape itself), ``source_sha256`` = sha256 of the primitive's canonical JSON. Mesh files:
-    `load_mesh` -> `prepare_mesh` (hole fills that could change the volume by more than
-    `max_repair_fraction` fail the item) -> `decompose` with `decomposition` ("coacd" or "vhacd";
-    V-HACD files under ``work_dir/<object_id>``), ``source_sha256`` = sha256 of the file's bytes.
-    The recorded ``scale`` is the uniform factor actually applied (after ``fit_middle_extent``);
-    ``primitive`` is the scaled primitive.
+    `load_mesh`, the URDF's per-axis scale, then `prepare_object` (V-HACD files, when chosen,
+    under ``work_dir/<object_id>``), ``source_sha256`` = sha256 of the file's bytes. The recorded
+    ``scale`` is the uniform factor actually applied (after ``fit_middle_extent``); ``primitive``
+    is the scaled primitive.
     """
-    limits = {}
-    if max_input_faces is not None:
-        limits["max_input_faces"] = max_input_faces
-    if max_remeshed_faces is not None:
-        limits["max_remeshed_faces"] = max_remeshed_faces
+    p = _stage_params(params)
     prim = src.primitive
     if prim is not None:
         scale = src.scale
         if src.fit_middle_extent > 0:
             scale = src.fit_middle_extent / float(np.sort(primitive_extents(prim))[1])
         scaled = scale_primitive(prim, scale)
-        mesh = primitive_mesh(scaled, max_edge)
+        mesh = primitive_mesh(scaled, p["max_edge"])
         return object_record(
             mesh,
             object_id=src.object_id,
@@ -335,16 +401,15 @@ def build_object(
             source=src.source,
             source_sha256=hashlib.sha256(src.primitive_json.encode()).hexdigest(),
             scale=scale,
-            density=density,
-            friction=friction,
+            density=p["density"],
+            friction=p["friction"],
             primitive=scaled,
             parts=[],
             family=src.family,
         )
 
     path = Path(src.source)
-    mesh = load_mesh(path, max_faces=max_input_faces)
-    sha = file_sha256(path)
+    mesh = load_mesh(path, max_faces=p["max_input_faces"])
     if src.axis_scale != (1.0, 1.0, 1.0):
         mesh.vertices = mesh.vertices * np.asarray(src.axis_scale, dtype=np.float64)
     scale = src.scale
@@ -354,36 +419,14 @@ def build_object(
         if not middle > 0:
             raise ItemError(f"{path}: cannot fit the middle extent of a flat mesh")
         scale = src.fit_middle_extent / middle
-    _check_graspable(sorted_extents(mesh) * scale, src, path, scale)
-    prepared = prepare_mesh(
+    return prepare_object(
         mesh,
-        source=str(path),
-        scale=scale,
-        max_edge=max_edge,
-        max_faces=max_faces,
-        max_repair_fraction=max_repair_fraction,
-        **limits,
-    )
-    parts = decompose(
-        prepared,
-        method=decomposition,
-        coacd_threshold=coacd_threshold,
-        coacd_max_parts=coacd_max_parts,
-        vhacd_resolution=vhacd_resolution,
-        vhacd_max_hulls=vhacd_max_hulls,
-        work_dir=Path(work_dir) / src.object_id,
-        source=str(path),
-    )
-    return object_record(
-        prepared,
         object_id=src.object_id,
         set_name=src.set,
         source=src.source,
-        source_sha256=sha,
+        source_sha256=file_sha256(path),
         scale=scale,
-        density=density,
-        friction=friction,
-        primitive=None,
-        parts=parts,
         axis_scale=src.axis_scale,
+        work_dir=work_dir,
+        **p,
     )

@@ -354,6 +354,11 @@ def _closing(
     return result
 
 
+# Closing takes ~0.15 s of a trial's ~5.2 s of simulated time, but every trial closes and only the
+# held ones go on: a tenth of the work, for the progress reported.
+_CLOSING_SHARE = 0.1
+
+
 def run_trials(
     obj: ObjectSpec | Mapping[str, Any],
     grasps: tuple[np.ndarray, np.ndarray, np.ndarray],
@@ -363,8 +368,12 @@ def run_trials(
     hand: HandSpec | None = None,
     threads: int = 1,
     chunk: int = 32,
+    progress: Callable[[float], None] | None = None,
 ) -> dict[str, np.ndarray]:
     """Run M grasp trials of one object; every output is an array [M].
+
+    `progress(fraction)`, when given, is called after every batch of `chunk` trials with the
+    share of the work done (closing counts for a tenth, loads and shake for the rest).
 
     `obj`: an `ObjectSpec` or an `objects` shard item. `grasps` = (p1 [M,3], p2 [M,3], approach
     [M,3]) in the object frame (m). Returns ``success`` bool (the verdict
@@ -439,7 +448,9 @@ def run_trials(
 
         # 2. closing, in segments of CLOSE_SEGMENT so each trial stops where its closing ends
         todo = np.flatnonzero(~out["pregrasp_collision"])
+        report = progress or (lambda fraction: None)
         for lo in range(0, len(todo), chunk):
+            report(_CLOSING_SHARE * lo / len(todo))
             idx = todo[lo : lo + chunk]
             ends = _closing(tm, protocol, roll, x0[idx], u_a, n_settle)
             for i, (end, st) in zip(idx, ends, strict=True):
@@ -463,6 +474,7 @@ def run_trials(
         todo = np.flatnonzero((out["reason"] == R_SUCCESS) & np.isfinite(x_mid[:, 0]))
         in_hand_rule = protocol.success_rule == "in_hand"
         for lo in range(0, len(todo), chunk):
+            report(_CLOSING_SHARE + (1 - _CLOSING_SHARE) * lo / len(todo))
             idx = todo[lo : lo + chunk]
             x = x_mid[idx].copy()
             x[:, 0] = 0.0  # time restarts: the schedule is relative to the end of closing

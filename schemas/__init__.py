@@ -4,8 +4,16 @@ from datagen.schemas.validate import (
     load_layout,
     resolve_layout,
     resolve_manifest,
+    section_defaults,
     shard_layout,
     validate_shard,
 )
 
-__all__ = ["load_layout", "resolve_layout", "resolve_manifest", "shard_layout", "validate_shard"]
+__all__ = [
+    "load_layout",
+    "resolve_layout",
+    "resolve_manifest",
+    "section_defaults",
+    "shard_layout",
+    "validate_shard",
+]

@@ -30,6 +30,13 @@ def load_layout(name: str, version: int) -> dict[str, Any]:
     return json.loads(path.read_text())
 
 
+def section_defaults(section: str, layout: str = "manifest", version: int = 1) -> dict[str, Any]:
+    """The default of every key of one top-level table of a manifest-like layout (keys without one,
+    such as `objects.sets`, are left out), e.g. `section_defaults("objects")`."""
+    fields = load_layout(layout, version)["fields"][section]["fields"]
+    return {name: spec["default"] for name, spec in fields.items() if "default" in spec}
+
+
 def shard_layout(schema: str, version: int) -> dict[str, Any]:
     """Layout of a shard kind given its `schema` attribute, e.g. 'datagen.objects'."""
     return load_layout(schema.removeprefix("datagen."), version)

@@ -28,6 +28,7 @@ def process(work: WorkItem, ctx: ItemContext) -> Item:
         score_threshold=p["score_threshold"],
     )
     counts = result.pop("counts")
+    del result["skipped"]  # the counts are kept; which vertices, a user can recompute
     attrs = {
         "num_pairs": counts.pop("pairs"),
         "num_positive": counts.pop("positive"),

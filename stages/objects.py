@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -37,24 +36,8 @@ def plan(manifest: dict[str, Any], upstream: dict[str, list[str]]) -> list[WorkI
 
 
 def process(work: WorkItem, ctx: ItemContext) -> Item:
-    p = ctx.params
-    with tempfile.TemporaryDirectory(prefix="datagen-objects-") as tmp:
-        item = build_object(
-            work.payload,
-            max_edge=p["max_edge"],
-            max_faces=p["max_faces"],
-            max_input_faces=p["max_input_faces"],
-            max_remeshed_faces=p["max_remeshed_faces"],
-            density=p["density"],
-            friction=p["friction"],
-            vhacd_resolution=p["vhacd_resolution"],
-            vhacd_max_hulls=p["vhacd_max_hulls"],
-            decomposition=p["decomposition"],
-            coacd_threshold=p["coacd_threshold"],
-            coacd_max_parts=p["coacd_max_parts"],
-            max_repair_fraction=p["max_repair_fraction"],
-            work_dir=Path(tmp),
-        )
+    p = {k: v for k, v in ctx.params.items() if k not in ("shard_size", "sets")}
+    item = build_object(work.payload, **p)
     for path, sha in work.sources:
         if item["attrs"]["source_sha256"] != sha:
             raise ItemError(

@@ -86,7 +86,12 @@ def process(work: WorkItem, ctx: ItemContext) -> Item:
     num_approaches = grasps["free"].shape[1]
     a = approach_vector(p2 - p1, grasps["approach0"][pair], approach, num_approaches) if len(pair) else p1
     result = run_trials(
-        obj, (p1, p2, a), physics_profile(ctx.params), trial_protocol(ctx.params), hand=_hand(ctx.manifest)
+        obj,
+        (p1, p2, a),
+        physics_profile(ctx.params),
+        trial_protocol(ctx.params),
+        hand=_hand(ctx.manifest),
+        progress=ctx.progress,
     )
     datasets = {
         "pair": pair,

@@ -102,6 +102,9 @@ def test_degenerate_normals_are_skipped_and_counted(panda):
     result = analyze_mesh(mesh.vertices, mesh.faces, normals, panda)
     assert result["counts"]["degenerate_normals"] == 8
     assert result["vertex"].dtype == np.int32 and result["free"].shape == (len(mesh.vertices) - 8, 64)
+    # which vertices were skipped, and why: exactly the eight, every other one has its pair
+    assert result["skipped"]["degenerate_normals"].tolist() == list(range(8))
+    assert len(result["skipped"]["no_hit"]) == len(result["skipped"]["too_wide"]) == 0
 
 
 def test_rays_start_inside_and_find_the_far_side():
@@ -117,6 +120,10 @@ def test_rays_start_inside_and_find_the_far_side():
     np.testing.assert_allclose(pairs["n1"][index], [[0, 0, 1.0]] * len(top), atol=1e-9)
     np.testing.assert_allclose(pairs["n2"][index], [[0, 0, -1.0]] * len(top), atol=1e-9)
     assert pairs["counts"]["too_wide"] > 0  # the 60 mm side is over max_width
+    # the vertices skipped as too wide are those whose ray crosses the 60 mm side (y faces)
+    wide = pairs["skipped"]["too_wide"]
+    assert len(wide) == pairs["counts"]["too_wide"] and not np.isin(wide, pairs["vertex"]).any()
+    np.testing.assert_allclose(np.abs(box.vertices[wide][:, 1]), 0.03, atol=1e-9)
 
 
 def test_score_uses_the_worst_face_of_each_patch():

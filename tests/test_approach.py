@@ -15,6 +15,7 @@ from datagen.approach import (
     collides_fcl,
     free_mask,
     free_mask_fcl,
+    grasp_collides,
 )
 from datagen.gripper import grasp_frame, load_gripper
 
@@ -184,3 +185,22 @@ def test_collides_fcl_on_hand_worked_poses(panda, bar):
     np.testing.assert_array_equal(
         collides_fcl(panda, bar.vertices, bar.faces, frames, [0.04, 0.04]), [False, True]
     )
+
+
+def test_grasp_collides_checks_one_pose_at_the_stage_opening(panda):
+    """A 40 mm cube grasped across its x faces from above: the open fingers (60 mm) clear it; the
+    same pose on contacts 10 mm apart (opening 30 mm) puts the fingers inside it."""
+    cube = trimesh.creation.box((0.04,) * 3)
+    down = [0.0, 0.0, -1.0]
+    p1, p2 = (
+        np.array([[-0.02, 0, 0.005], [-0.005, 0, 0.005]]),
+        np.array([[0.02, 0, 0.005], [0.005, 0, 0.005]]),
+    )
+    assert grasp_collides(panda, cube.vertices, cube.faces, p1, p2, [down, down]).tolist() == [False, True]
+    # pair by pair, given as [3] vectors, it agrees with the reference free mask at every approach
+    a0 = approach0(p2 - p1)
+    free = free_mask_fcl(panda, cube.vertices, cube.faces, p1, p2, a0, 8)
+    assert free[0].all() and not free[1].any()
+    for j in range(2):
+        for k, a in enumerate(approach_vectors(p2 - p1, a0, 8)[j]):
+            assert grasp_collides(panda, cube.vertices, cube.faces, p1[j], p2[j], a)[0] == (not free[j, k])

@@ -476,3 +476,45 @@ def test_coacd_parts_hug_a_torus(tmp_path):
     assert hull.coverage == pytest.approx(1.0, abs=1e-6)
     # farthest: the centre of the hull's cap over the hole, √(R² + r²) - r from the tube
     assert hull.deviation[2] == pytest.approx(math.hypot(0.03, 0.01) - 0.01, rel=0.02)
+
+
+def test_prepare_object_makes_the_objects_stage_item_of_an_in_memory_mesh(tmp_path):
+    """A mesh in memory, prepared with the schema's defaults, is the item the objects stage makes
+    of the same mesh written to a folder (defaults everywhere: 3 mm edges, CoACD, 150 kg/m³)."""
+    from datagen.manifest import load_manifest
+    from datagen.objectsets import object_defaults, prepare_object
+    from datagen.record import Record
+    from datagen.runner import run
+    from datagen.shards import ShardReader, file_sha256, write_shard
+
+    mesh = trimesh.creation.annulus(r_min=0.012, r_max=0.02, height=0.03, sections=24)  # concave: CoACD runs
+    (tmp_path / "meshes").mkdir()
+    path = tmp_path / "meshes" / "ring.stl"
+    mesh.export(path)
+    (tmp_path / "m.toml").write_text(
+        '[dataset]\nname = "one"\nstages = ["objects"]\n[[objects.sets]]\nname = "f"\nfolder = "meshes"\n'
+    )
+    out = tmp_path / "d"
+    run(load_manifest(tmp_path / "m.toml"), out, progress=False)
+    entry = Record.load(out).stage_shards("objects")[0]
+    with ShardReader(out / entry["path"], "datagen.objects", 1) as shard:
+        staged = shard["f.ring"]
+    loaded = trimesh.load(path)  # what the stage read, as a trimesh
+    item = prepare_object(
+        loaded, object_id="ring", set_name="f", source=str(path), source_sha256=file_sha256(path)
+    )
+    mine = tmp_path / "mine.h5"  # through the shard writer, as the stage stores it
+    write_shard(
+        mine,
+        group="objects",
+        items={"f.ring": item},
+        attrs={"schema": "datagen.objects", "schema_version": 1},
+    )
+    with ShardReader(mine, "datagen.objects", 1) as shard:
+        np.testing.assert_equal(shard["f.ring"], staged)
+    # without a file, the source is hashed from the arrays; unknown parameters are refused
+    assert prepare_object(loaded)["attrs"]["source_sha256"] != item["attrs"]["source_sha256"]
+    with pytest.raises(ValueError, match="unknown objects parameter"):
+        prepare_object(loaded, max_edges=0.01)
+    # prepare_mesh alone takes the same defaults
+    assert np.max(prepare_mesh(loaded).edges_unique_length) <= object_defaults()["max_edge"]

@@ -54,6 +54,18 @@ def test_sphere_through_centre_succeeds():
     assert not r["pregrasp_collision"][0] and not r["diverged"][0]
 
 
+def test_progress_is_reported_per_batch_and_changes_nothing():
+    sphere = ObjectSpec.from_primitive({"type": "sphere", "radius": 0.02})
+    p1 = np.array([[-0.02, 0, 0], [0, -0.02, 0], [0.02, 0, 0]], float)
+    grasps = (p1, -p1, np.array([[0, 0, -1.0]] * 3))
+    seen: list[float] = []
+    quiet = run_trials(sphere, grasps, chunk=1)
+    watched = run_trials(sphere, grasps, chunk=1, progress=seen.append)
+    assert seen == pytest.approx([0, 0.1 / 3, 0.2 / 3, 0.1, 0.4, 0.7])  # 3 closing, 3 load batches
+    for name, values in quiet.items():
+        np.testing.assert_array_equal(values, watched[name], err_msg=name)
+
+
 def test_box_opposite_faces_succeeds():
     r = run_trials(ObjectSpec.from_primitive(BOX), BOX_FACES)
     assert r["success"][0], reason(r)

@@ -49,7 +49,7 @@ import numpy as np
 
 from datagen.approach import approach0, approach_vector
 from datagen.gripper import Gripper, grasp_frame
-from datagen.schemas import load_layout
+from datagen.schemas import section_defaults
 from datagen.timing import timed
 from datagen.tsdf import _trilinear, fit_normals, surface_mesh
 
@@ -70,12 +70,7 @@ class Scorer(Protocol):
     def score(self, tsdf: np.ndarray, p1_voxel: np.ndarray, p2_voxel: np.ndarray) -> np.ndarray: ...
 
 
-def section_defaults(section: str) -> dict[str, Any]:
-    """Defaults of one table of the evaluation manifest's layout (schemas/eval-manifest.v1.json)."""
-    return {k: v["default"] for k, v in load_layout("eval-manifest", 1)["fields"][section]["fields"].items()}
-
-
-_DEFAULT = section_defaults("detect")
+_DEFAULT = section_defaults("detect", "eval-manifest")
 
 
 @dataclass(frozen=True)

@@ -25,15 +25,15 @@ import open3d as o3d
 import trimesh
 
 from datagen.approach import collides_fcl
-from datagen.evaluation.detect import section_defaults
 from datagen.gripper import Gripper
 from datagen.scene_labels import ground_mesh
+from datagen.schemas import section_defaults
 from datagen.tray import tray_mesh
 
 __all__ = ["MetricParams", "TrueScene"]
 
 
-_DEFAULT = section_defaults("metrics")
+_DEFAULT = section_defaults("metrics", "eval-manifest")
 
 
 @dataclass(frozen=True)
