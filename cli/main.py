@@ -70,22 +70,24 @@ def _run(manifest: dict, args: argparse.Namespace, base: Record | None = None) -
     from datagen.runner import run
     from datagen.summary import run_summary
 
-    record = run(
-        manifest,
-        args.out,
-        stages=[s for s in args.stages.split(",") if s],
-        jobs=args.jobs,
-        backend=args.backend,
-        scheduler=args.scheduler,
-        retry_failed=args.retry_failed,
-        update=args.update,
-        repair=args.repair,
-        rebuild_record=args.rebuild_record,
-        base=base,
-        progress=not args.no_progress,
-    )
+    stages = [s for s in args.stages.split(",") if s]
+    record = run(manifest, args.out, stages=stages, base=base, **_runner_options(args))
     print(run_summary(record), flush=True)
     return _report_failed(record)
+
+
+def _runner_options(args: argparse.Namespace) -> dict:
+    """The options of `_add_run_options` as `datagen.runner.run` takes them."""
+    return {
+        "jobs": args.jobs,
+        "backend": args.backend,
+        "scheduler": args.scheduler,
+        "retry_failed": args.retry_failed,
+        "update": args.update,
+        "repair": args.repair,
+        "rebuild_record": args.rebuild_record,
+        "progress": not args.no_progress,
+    }
 
 
 def _report_failed(record) -> int:
@@ -189,18 +191,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     from datagen.evaluation.run import run_evaluation
 
     manifest = load_evaluation(args.manifest, scorer=args.scorer)
-    record = run_evaluation(
-        manifest,
-        args.out,
-        jobs=args.jobs,
-        backend=args.backend,
-        scheduler=args.scheduler,
-        retry_failed=args.retry_failed,
-        update=args.update,
-        repair=args.repair,
-        rebuild_record=args.rebuild_record,
-        progress=not args.no_progress,
-    )
+    record = run_evaluation(manifest, args.out, **_runner_options(args))
     text, paths = write_report([args.out], args.out)
     print(text + "\n".join(str(p) for p in paths))
     return _report_failed(record)

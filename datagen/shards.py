@@ -12,10 +12,8 @@ on a fast machine and a slow one.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
-import os
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
@@ -23,7 +21,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from datagen.atomic import TMP_SUFFIX, temporary_path
+from datagen.atomic import TMP_SUFFIX, write_atomic
 from datagen.errors import ShardError
 
 Item = dict[str, dict[str, Any]]
@@ -100,16 +98,7 @@ def write_shard(
         f.flush()
         image = f.id.get_file_image()
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = temporary_path(path)
-    try:
-        with open(tmp, "wb") as fh:
-            fh.write(image)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        with contextlib.suppress(OSError):
-            tmp.unlink(missing_ok=True)
+    write_atomic(path, image)
     return path
 
 
