@@ -80,7 +80,7 @@ class StageProgress:
 
     def _show(self, value: float) -> None:
         with self._lock:
-            value = min(value, float(self.bar.total))
+            value = min(round(value, 1), float(self.bar.total))  # tenths of an item are enough to see
             if value > self.bar.n:
                 self.bar.update(value - self.bar.n)
 
