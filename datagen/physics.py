@@ -67,6 +67,7 @@ __all__ = [
     "object_initial_pose",
     "pad_geometry",
     "set_check_geometry",
+    "trial_model",
 ]
 
 Vec3 = tuple[float, float, float]
@@ -584,15 +585,16 @@ def pad_geometry(pad: Box, rim_radius: float) -> tuple[Box, list[tuple[np.ndarra
     return core, [tuple(tip), *map(tuple, sides)]
 
 
-def model_spec(profile: PhysicsProfile, name: str = "grasp_trial") -> mujoco.MjSpec:
-    """An empty `MjSpec` with the profile's simulation options (gravity off: loads are applied)."""
+def model_spec(profile: PhysicsProfile, name: str = "grasp_trial", gravity: float = 0.0) -> mujoco.MjSpec:
+    """An empty `MjSpec` with the profile's simulation options: gravity off (the trials apply
+    loads), or `gravity` m/s² along world -z (a whole scene, `datagen.evaluation.scene_model`)."""
     if profile.integrator not in _INTEGRATORS or profile.solver not in _SOLVERS or profile.cone not in _CONES:
         raise ValueError(f"PhysicsProfile: bad integrator/solver/cone in {profile}")
     spec = mujoco.MjSpec()
     spec.modelname = name
     opt = spec.option
     opt.timestep = profile.timestep
-    opt.gravity = [0.0, 0.0, 0.0]
+    opt.gravity = [0.0, 0.0, -float(gravity)]
     opt.integrator = _INTEGRATORS[profile.integrator]
     opt.solver = _SOLVERS[profile.solver]
     opt.cone = _CONES[profile.cone]
@@ -604,7 +606,8 @@ def model_spec(profile: PhysicsProfile, name: str = "grasp_trial") -> mujoco.MjS
     opt.tolerance = profile.tolerance
     if not profile.multiccd:
         opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_MULTICCD)
-    opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_GRAVITY)
+    if not gravity:
+        opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_GRAVITY)
     if not profile.island_discovery:
         opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_ISLAND)
     return spec
@@ -751,10 +754,16 @@ _PRIMITIVE_GEOMS = {
 
 
 def add_object(
-    spec: mujoco.MjSpec, obj: ObjectSpec, profile: PhysicsProfile, name: str = "object"
+    spec: mujoco.MjSpec,
+    obj: ObjectSpec,
+    profile: PhysicsProfile,
+    name: str = "object",
+    contact: Mapping[str, int] | None = None,
 ) -> np.ndarray:
     """Add `obj` to `spec` as a free body `name` (joint `name`, geoms ``<name><k>``) at the origin;
     returns its centre of mass in the object frame (the body frame sits there, object axes).
+    `contact`: the geoms' collision classes (contype, conaffinity; default `OBJECT_CONTACT`,
+    colliding with the hand only).
 
     An exact primitive geom (a `mass` override sets its density: MuJoCo then derives every
     constant from it), or one mesh geom per convex part with the mass properties of the
@@ -763,7 +772,7 @@ def add_object(
     """
     body = spec.worldbody.add_body(name=name)
     body.add_freejoint(name=name)
-    kw = {**OBJECT_CONTACT, "priority": 1, **contact_params(profile, float(obj.friction))}
+    kw = {**(contact or OBJECT_CONTACT), "priority": 1, **contact_params(profile, float(obj.friction))}
     prim = obj.primitive
     if prim:
         from datagen.primitives import closed_form_volume
@@ -830,6 +839,22 @@ def build_model(
     except Exception as exc:  # MuJoCo raises ValueError with its compiler message
         raise ItemError(f"physics: object {obj.name}: MuJoCo compile failed: {exc}") from exc
 
+    return trial_model(model, hand, profile, com, check_model=check)
+
+
+def trial_model(
+    model: mujoco.MjModel,
+    hand: HandSpec,
+    profile: PhysicsProfile,
+    center_mass: np.ndarray | None = None,
+    *,
+    check_model: mujoco.MjModel | None = None,
+    object_body: str | None = "object",
+) -> TrialModel:
+    """The `TrialModel` of a compiled model whose first bodies are `add_hand`'s (qpos [0:9]) and
+    whose object is body `object_body` (centre of mass `center_mass`, object frame). None: no
+    single object (a whole scene, `datagen.evaluation.scene_model`, where only the hand's
+    indices and the control layout are used): object mass 0, no object geoms."""
     gid: dict[str, list[int]] = {name: [] for name in ("finger1", "finger2", "palm")}
     for g in range(model.ngeom):
         body = model.body(model.geom_bodyid[g]).name
@@ -837,7 +862,7 @@ def build_model(
             gid[body].append(g)
         elif body == "hand":
             gid["palm"].append(g)
-    object_id = model.body("object").id
+    object_id = model.body(object_body).id if object_body is not None else -1
 
     def span(bit: int) -> slice:
         below = CONTROL_SPEC & (bit - 1)
@@ -848,13 +873,13 @@ def build_model(
     nq, nv = model.nq, model.nv
     return TrialModel(
         model=model,
-        check_model=check,
+        check_model=check_model,
         hand=hand,
         profile=profile,
-        object_mass=float(model.body_mass[object_id]),
-        center_mass=com,
+        object_mass=float(model.body_mass[object_id]) if object_id >= 0 else 0.0,
+        center_mass=np.zeros(3) if center_mass is None else center_mass,
         hand_geoms={k: np.asarray(v, np.int64) for k, v in gid.items()},
-        object_geoms=np.flatnonzero(model.geom_bodyid == object_id),
+        object_geoms=np.flatnonzero(model.geom_bodyid == object_id),  # none for -1
         control_spec=CONTROL_SPEC,
         ncontrol=mujoco.mj_stateSize(model, CONTROL_SPEC),
         nstate=mujoco.mj_stateSize(model, S.mjSTATE_FULLPHYSICS),

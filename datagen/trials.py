@@ -62,7 +62,7 @@ from datagen.physics import (
 )
 from datagen.pregrasp import mesh_penetration
 
-__all__ = ["REASONS", "SUCCESS_RULES", "TrialProtocol", "run_trials"]
+__all__ = ["REASONS", "SUCCESS_RULES", "TrialProtocol", "close_fingers", "run_trials"]
 
 # Per-trial outcome codes (`reason` array): 0 is held at the contacts (in hand and at contacts),
 # "turned" is in hand only; every other code is neither.
@@ -352,6 +352,26 @@ def _closing(
         if not len(active):
             break
     return result
+
+
+def close_fingers(
+    tm: TrialModel,
+    protocol: TrialProtocol,
+    roll: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    x0: np.ndarray,
+    mocap_pos: np.ndarray,
+    mocap_quat: np.ndarray,
+) -> list[tuple[int, np.ndarray | None]]:
+    """The trials' closing rule (phase 2, `_closing`) from states `x0` [n, nstate] (time 0), the
+    hand's mocap target held at `mocap_pos` [3] / `mocap_quat` [4] (wxyz): the same schedule and
+    end rule as `run_trials`, for a model that holds the hand as `add_hand` builds it first (a
+    whole scene: `datagen.evaluation.execute`). `roll(x, u)` rolls states x under control rows u
+    out to states [n, len(u), nstate]. Returns per state (end step, state after it), the state
+    None if it diverged."""
+    u_a, _, n_settle = _schedules(tm, protocol)
+    u_a[:, tm.mocap_pos_slice] = mocap_pos
+    u_a[:, tm.mocap_quat_slice] = mocap_quat
+    return _closing(tm, protocol, roll, x0, u_a, n_settle)
 
 
 def run_trials(

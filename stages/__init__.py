@@ -6,9 +6,9 @@ from importlib import import_module
 
 from datagen.stage import Stage
 
-# Pipeline order; a stage reads only stages before it. `evaluate` runs in evaluations
-# (`datagen evaluate`), after `objects`.
-STAGE_NAMES = ("objects", "analyze", "validate", "scenes", "mine", "evaluate")
+# Pipeline order; a stage reads only stages before it. `evaluate` and `clutter` (clutter-removal
+# rounds) run in evaluations (`datagen evaluate`), after `objects`.
+STAGE_NAMES = ("objects", "analyze", "validate", "scenes", "mine", "evaluate", "clutter")
 
 
 def get_stage(name: str) -> Stage:

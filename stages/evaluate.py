@@ -2,8 +2,9 @@
 
 Per attempt: draw the scene's objects from its object set, build the scene with the scenes stage's
 machinery without labels (`construct_scene`: drop, noisy views, fused TSDF), detect one grasp on
-the fused volume with the evaluation's scorer (`datagen.evaluation.detect`), and measure it
-against the true scene (`datagen.evaluation.metrics`). It runs from an evaluation manifest
+the fused volume with the evaluation's scorer (`datagen.evaluation.detect`), measure it against
+the true scene (`datagen.evaluation.metrics`: AS, CFR), then re-settle the scene in MuJoCo and
+execute the grasp there (`datagen.evaluation.execute`: GSR). It runs from an evaluation manifest
 (`datagen evaluate`, resolved by `datagen.evaluation.manifest`), never in a dataset.
 
 Its random draws (objects, drop, cameras, noise) come from SeedSequence(seed, "evaluate", key)
@@ -23,9 +24,19 @@ from datagen.stages.scenes import construct_scene, scene_object
 
 from datagen.errors import ItemError, ManifestError
 from datagen.evaluation.detect import DetectParams, Grasp, detect_grasp
+from datagen.evaluation.execute import (
+    ATTEMPT_REASONS,
+    Attempt,
+    ExecuteSetup,
+    Settled,
+    contact_name,
+    execute_grasp,
+    settle_scene,
+)
 from datagen.evaluation.metrics import MetricParams, TrueScene
 from datagen.evaluation.scorers import make_scorer
 from datagen.gripper import Gripper, load_gripper
+from datagen.physics import ObjectSpec
 from datagen.seeding import item_rng
 from datagen.shards import Item
 from datagen.stage import ItemContext, Stage, WorkItem
@@ -74,14 +85,16 @@ def scene_params(scene: dict[str, Any]) -> dict[str, Any]:
     return {**scene, "snapshot_frames": [scene["snapshot"] or scene["num_views"]]}
 
 
-def process(work: WorkItem, ctx: ItemContext) -> Item:
-    p = ctx.params
-    rng = ctx.rng
-    name = work.payload["set"]
+def cell_objects(
+    name: str, clutter: int, ctx: ItemContext, repeat: bool
+) -> tuple[list[dict[str, Any]], dict[str, str]]:
+    """The objects of a scene of cell (set `name`, `clutter`), drawn from `ctx.rng`, as
+    `construct_scene` takes them (in drop order), and the object key of each instance label (a
+    repeated object's instances are labelled '<key>#<n>')."""
     pool = sorted(k for k in ctx.inputs.locations["objects"] if k.startswith(name + "."))
     if not pool:
         raise ItemError(f"object set {name!r} has no objects that were built")
-    drawn = draw_objects(len(pool), work.payload["clutter"], rng, p["repeat_objects"])
+    drawn = draw_objects(len(pool), clutter, ctx.rng, repeat)
     loaded = {pool[i]: scene_object(ctx.inputs, pool[i]) for i in sorted(set(drawn.tolist()))}
     copies: Counter[str] = Counter()
     objects, object_of = [], {}
@@ -91,6 +104,14 @@ def process(work: WorkItem, ctx: ItemContext) -> Item:
         copies[key] += 1
         objects.append({**loaded[key], "key": label})
         object_of[label] = key
+    return objects, object_of
+
+
+def process(work: WorkItem, ctx: ItemContext) -> Item:
+    p = ctx.params
+    rng = ctx.rng
+    name = work.payload["set"]
+    objects, object_of = cell_objects(name, work.payload["clutter"], ctx, p["repeat_objects"])
     timings: dict[str, float] = {}
     scene = construct_scene(objects, rng, scene_params(p["scene"]), timings)
     origin, voxel = p["scene"]["volume_origin"], p["scene"]["voxel_size"]
@@ -109,6 +130,28 @@ def process(work: WorkItem, ctx: ItemContext) -> Item:
         "intrinsics": scene["K"],
         "extrinsics": scene["extrinsics"],
     }
+    if p["execute"]["enabled"]:
+        setup = ExecuteSetup.from_manifest(p["execute"], p["gripper"])
+        objects = [ObjectSpec.from_item(ctx.inputs.get("objects", key), name=key) for key in kept]
+        settled = settle_scene(objects, scene["keys"], scene["poses"], setup, timings)
+        attempt = None
+        if detection.grasp is not None:
+            with timed(timings, "execute"):
+                grasp = detection.grasp
+                attempt = execute_grasp(
+                    settled.scene,
+                    grasp.pose,
+                    grasp.opening,
+                    setup.params,
+                    setup.protocol,
+                    TrueScene(scene["meshes"], settled.poses),
+                    setup.gripper,
+                )
+        execution = execution_record(settled, attempt, kept)
+    else:
+        execution = execution_record(None, None, kept)
+    attrs |= execution["attrs"]
+    datasets |= execution["datasets"]
     if p["keep_volume"]:
         datasets |= {"tsdf": tsdf, "weight": weight}
     attrs |= {
@@ -156,6 +199,64 @@ def _measure(
     return attrs, datasets
 
 
+def execution_record(settled: Settled | None, attempt: Attempt | None, kept: list[str]) -> dict[str, Any]:
+    """The execution's attributes and datasets of an attempt (schemas/evaluation.v2.json):
+    `settled` None when execution is off (no datasets), `attempt` None when nothing was executed
+    (no grasp found); `kept`: the key of each object."""
+    nan = float("nan")
+    attempt_attrs = {
+        "executed": attempt is not None,
+        "success": bool(attempt and attempt.success),
+        "success_gap": bool(attempt and attempt.success_gap),
+        "reason": attempt.reason if attempt else "",
+        "approach_contact": bool(attempt and attempt.approach_contact),
+        "approach_contact_with": contact_name(attempt.approach_contact_with, kept) if attempt else "",
+    }
+    fields = (
+        "approach_contact_distance",
+        "rise",
+        "motion_linear",
+        "motion_angular",
+        "finger_gap",
+        "closing_time",
+    )
+    names = ("approach_contact_distance", "object_rise", "object_motion_linear", "object_motion_angular")
+    names += ("finger_gap", "closing_time")
+    attempt_attrs |= {
+        name: getattr(attempt, f) if attempt else nan for name, f in zip(names, fields, strict=True)
+    }
+    for name, index in (("executed_object", "grasped"), ("held_object", "held")):
+        attempt_attrs[name] = getattr(attempt, index) if attempt else -1
+    attempt_attrs["executed_key"] = kept[attempt.grasped] if attempt and attempt.grasped >= 0 else ""
+    if settled is None:
+        attempt_attrs |= {"resettle_time": nan, "resettle_at_rest": False}
+        attempt_attrs |= {"resettle_drift_max": nan, "resettle_turn_max": nan}
+        return {"attrs": attempt_attrs, "datasets": {}}
+    attempt_attrs |= {"resettle_time": settled.time, "resettle_at_rest": settled.at_rest}
+    attempt_attrs["resettle_drift_max"] = float(settled.drift.max()) if len(kept) else nan
+    attempt_attrs["resettle_turn_max"] = float(settled.turn.max()) if len(kept) else nan
+    datasets = {
+        "resettled_poses": settled.poses,
+        "resettle_drift": settled.drift,
+        "resettle_turn": settled.turn,
+    }
+    k = len(kept)
+    datasets |= {
+        "phase_object_poses": (attempt.phase_poses if attempt else np.full((3, k, 4, 4), np.nan)).astype(
+            np.float32
+        ),
+        "phase_hand_poses": (attempt.phase_hand if attempt else np.full((3, 4, 4), np.nan)).astype(
+            np.float32
+        ),
+        "phase_openings": (attempt.phase_opening if attempt else np.full(3, np.nan)).astype(np.float32),
+    }
+    return {"attrs": attempt_attrs, "datasets": datasets}
+
+
+def shard_attrs(manifest: dict[str, Any]) -> dict[str, Any]:
+    return {"attempt_reasons": json.dumps(list(ATTEMPT_REASONS))}
+
+
 def record_extra(manifest: dict[str, Any], items: list[WorkItem]) -> dict[str, Any]:
     """The scorer's identity, at the top of the evaluation's record."""
     return {"scorer": manifest["evaluate"]["scorer"]}
@@ -165,11 +266,12 @@ STAGE = Stage(
     name="evaluate",
     directory="evaluation",
     schema="datagen.evaluation",
-    schema_version=1,
+    schema_version=2,
     group="attempts",
     inputs=("objects",),
     keyed_inputs=False,
     plan=plan,
     process=process,
+    shard_attrs=shard_attrs,
     record_extra=record_extra,
 )

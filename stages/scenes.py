@@ -141,24 +141,54 @@ def construct_scene(
 
     `objects`: `scene_object` dicts with unique keys; `p`: the scene parameters of the [scenes]
     section (cameras, noise, volume, settle, snapshot_frames); `rng` is drawn in this order: the
-    drop, the field of view, the camera poses, the noise. `timings` receives the seconds per phase
-    (settle, render, noise, fuse). Returns the kept objects' `keys` (drop order), `poses`
-    [K,4,4] object → world and analysis `meshes` (object frame); `removed` keys, `settle_time`,
-    `fov`, `K` [3,3], `extrinsics` [T,4,4], `depth` [T,H,W] uint16 (0.1 mm), `truncation` (m),
-    and `tsdf`, `weight` [S,X,Y,Z] (`datagen.tsdf.fuse_snapshots`).
+    drop, then `observe_scene`'s draws. `timings` receives the seconds per phase (settle, render,
+    noise, fuse). Returns `drop_scene`'s entries and `observe_scene`'s views and volumes.
     """
+    dropped = drop_scene(objects, rng, p, timings)
+    return {**dropped, **observe_scene(dropped["meshes"], dropped["poses"], rng, p, timings)}
+
+
+def drop_scene(
+    objects: list[dict[str, Any]], rng: np.random.Generator, p: dict[str, Any], timings: dict[str, float]
+) -> dict[str, Any]:
+    """Drop `objects` (in this order) into the tray with `p`'s settle parameters (`drop_objects`).
+    Returns the kept objects' `keys` (drop order), `poses` [K,4,4] object → world and analysis
+    `meshes` (object frame); `removed` keys and `settle_time`; `timings` receives settle."""
     settle = {**p["settle"], "drop_z": tuple(p["settle"]["drop_z"])}
     with timed(timings, "settle"):
         settled = drop_objects(objects, rng, settle=settle)
     keys, poses = settled["keys"], settled["poses"]
+    by_key = {obj["key"]: obj for obj in objects}
+    meshes = [trimesh.Trimesh(by_key[k]["vertices"], by_key[k]["faces"], process=False) for k in keys]
+    return {
+        "keys": keys,
+        "poses": poses,
+        "meshes": meshes,
+        "removed": settled["removed"],
+        "settle_time": float(settled["settle_time"]),
+    }
 
+
+def observe_scene(
+    meshes: list[trimesh.Trimesh],
+    poses: np.ndarray,
+    rng: np.random.Generator,
+    p: dict[str, Any],
+    timings: dict[str, float],
+) -> dict[str, Any]:
+    """The views of objects `meshes` (object frame) at `poses` [K,4,4] (object → world) in the tray:
+    camera poses, exact depth, noise, and the TSDF snapshots fused from the stored depth.
+
+    `p`: as `construct_scene` takes it; `rng` is drawn in this order: the field of view, the
+    camera poses, the noise. `timings` receives render, noise, fuse. Returns `fov`, `K` [3,3],
+    `extrinsics` [T,4,4], `depth` [T,H,W] uint16 (0.1 mm), `truncation` (m), and `tsdf`,
+    `weight` [S,X,Y,Z] (`datagen.tsdf.fuse_snapshots`).
+    """
     fov = jittered_fov(rng, p["fov_deg"], p["fov_jitter_deg"])
     K = intrinsics(p["width"], p["height"], fov)
     extrinsics = camera_poses(
         rng, p["num_views"], radius=tuple(p["camera_radius"]), polar_deg=tuple(p["camera_polar_deg"])
     )
-    by_key = {obj["key"]: obj for obj in objects}
-    meshes = [trimesh.Trimesh(by_key[k]["vertices"], by_key[k]["faces"], process=False) for k in keys]
     world = scene_mesh(meshes, poses, [tray_mesh()])
     with timed(timings, "render"):
         depth = render_depth(world, extrinsics, K, p["width"], p["height"])
@@ -182,11 +212,6 @@ def construct_scene(
             truncation=truncation,
         )
     return {
-        "keys": keys,
-        "poses": poses,
-        "meshes": meshes,
-        "removed": settled["removed"],
-        "settle_time": float(settled["settle_time"]),
         "fov": fov,
         "K": K,
         "extrinsics": extrinsics,

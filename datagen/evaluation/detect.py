@@ -71,8 +71,10 @@ class Scorer(Protocol):
 
 
 def section_defaults(section: str) -> dict[str, Any]:
-    """Defaults of one table of the evaluation manifest's layout (schemas/eval-manifest.v1.json)."""
-    return {k: v["default"] for k, v in load_layout("eval-manifest", 1)["fields"][section]["fields"].items()}
+    """Defaults of the keys of one table of the evaluation manifest's layout
+    (schemas/eval-manifest.v1.json), less its sub-tables."""
+    fields = load_layout("eval-manifest", 1)["fields"][section]["fields"]
+    return {k: v["default"] for k, v in fields.items() if v["type"] != "table"}
 
 
 _DEFAULT = section_defaults("detect")

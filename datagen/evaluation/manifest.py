@@ -1,18 +1,23 @@
 """Evaluation manifests (schemas/eval-manifest.v1.json) resolved into the runner's manifest shape.
 
-An evaluation runs through the job runner like a dataset: two stages, `objects` (built here from
-the [objects] section, or taken unchanged from the dataset named by ``evaluation.objects_from``)
-and `evaluate` (one grasp attempt per held-out scene). The resolved manifest is
+An evaluation runs through the job runner like a dataset: the stages `objects` (built here from
+the [objects] section, or taken unchanged from the dataset named by ``evaluation.objects_from``),
+`evaluate` (one grasp attempt per held-out scene: AS, CFR and, executed in MuJoCo, GSR) and, when
+``clutter_removal.rounds_per_cell`` > 0, `clutter` (clutter-removal rounds: GSR, GCR). The
+resolved manifest is
 
-    {"dataset": {"name", "version", "seed", "stages": ["objects", "evaluate"]},
+    {"dataset": {"name", "version", "seed", "stages": ["objects", "evaluate"(, "clutter")]},
      "objects": <the objects section>,
      "evaluate": {"shard_size", "objects_from", "sets", "clutter", "scenes_per_cell",
                   "repeat_objects", "gripper", "keep_volume",
-                  "scorer": <identity>, "scene": {...}, "detect": {...}, "metrics": {...}}}
+                  "scorer": <identity>, "scene": {...}, "detect": {...}, "metrics": {...},
+                  "execute": {...}},
+     "clutter": <the clutter_removal section>}
 
-so the record (EVAL_DIR/dataset.json) alone regenerates the evaluation; the scorer's identity (a
-checkpoint's sha256, a baseline's name and parameters) is part of it, so an evaluation directory
-refuses to continue with another checkpoint.
+(the `clutter` stage reads the shared cells, scene, detection and execution settings from
+"evaluate") so the record (EVAL_DIR/dataset.json) alone regenerates the evaluation; the scorer's
+identity (a checkpoint's sha256, a baseline's name and parameters) is part of it, so an
+evaluation directory refuses to continue with another checkpoint.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from datagen.manifest import load_manifest
 from datagen.record import Record
 
 STAGES = ["objects", "evaluate"]
+CLUTTER_STAGE = "clutter"
 
 
 def load_evaluation(path: str | Path, *, scorer: str | None = None) -> dict[str, Any]:
@@ -77,8 +83,15 @@ def resolve_evaluation(ev: dict[str, Any], *, source: str, base_dir: Path) -> di
         "gripper",
         "keep_volume",
     )
+    rounds = ev["clutter_removal"]
+    if not e["scenes_per_cell"] and not rounds["rounds_per_cell"]:
+        raise ManifestError(
+            f"{source}: nothing to evaluate: 'evaluation.scenes_per_cell' and "
+            "'clutter_removal.rounds_per_cell' are both 0"
+        )
+    stages = list(STAGES) + ([CLUTTER_STAGE] if rounds["rounds_per_cell"] else [])
     return {
-        "dataset": {"name": e["name"], "version": e["version"], "seed": e["seed"], "stages": list(STAGES)},
+        "dataset": {"name": e["name"], "version": e["version"], "seed": e["seed"], "stages": stages},
         "objects": objects,
         "evaluate": {
             **{k: e[k] for k in keep},
@@ -87,7 +100,9 @@ def resolve_evaluation(ev: dict[str, Any], *, source: str, base_dir: Path) -> di
             "scene": scene,
             "detect": ev["detect"],
             "metrics": ev["metrics"],
+            "execute": ev["execute"],
         },
+        CLUTTER_STAGE: rounds,
     }
 
 
