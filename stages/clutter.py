@@ -33,7 +33,7 @@ from datagen.stages.scenes import drop_scene, observe_scene
 
 from datagen.errors import ManifestError
 from datagen.evaluation.clutter import END_REASONS, FATES, RoundRules, clutter_round
-from datagen.evaluation.detect import DetectParams, Detection, detect_grasp
+from datagen.evaluation.detect import Detection, DetectParams, detect_grasp
 from datagen.evaluation.execute import ATTEMPT_REASONS, ExecuteSetup
 from datagen.evaluation.metrics import MetricParams
 from datagen.evaluation.scorers import make_scorer
