@@ -164,11 +164,19 @@ def cmd_show(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from datagen.show import export_scene
+    from datagen.evaluation.manifest import is_evaluation
+    from datagen.record import Record
+    from datagen.show import export_attempt, export_scene
 
-    if args.glb is None and args.ply is None:
-        raise DatagenError("export: give --glb FILE, --ply FILE or both")
-    for path in export_scene(args.dir, args.scene, glb=args.glb, ply=args.ply, snapshot=args.snapshot):
+    if is_evaluation(Record.load(args.dir).manifest):
+        if args.glb is None and args.png is None:
+            raise DatagenError("export: give --glb FILE, --png FILE or both")
+        paths = export_attempt(args.dir, args.scene, glb=args.glb, png=args.png, attempt=args.attempt)
+    else:
+        if args.glb is None and args.ply is None:
+            raise DatagenError("export: give --glb FILE, --ply FILE or both")
+        paths = export_scene(args.dir, args.scene, glb=args.glb, ply=args.ply, snapshot=args.snapshot)
+    for path in paths:
         print(path)
     return 0
 
@@ -281,10 +289,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_show)
 
     p = sub.add_parser(
-        "export", help="write a scene with its pairs as .glb (and/or .ply contacts) for 3D viewers"
+        "export",
+        help="write a scene with its pairs as .glb (and/or .ply contacts) for 3D viewers; "
+        "in an evaluation, one grasp attempt as .glb and a .png strip",
     )
-    p.add_argument("dir", type=Path, help="dataset directory (holding dataset.json)")
-    p.add_argument("scene", help="scene id, e.g. scene_000000 (see `datagen ls DIR scenes`)")
+    p.add_argument("dir", type=Path, help="dataset or evaluation directory (holding dataset.json)")
+    p.add_argument(
+        "scene",
+        help="scene id, e.g. scene_000000 (see `datagen ls DIR scenes`); in an evaluation an attempt "
+        "(primitives.n05.00000) or a clutter-removal round (primitives.n05.r00000, see --attempt)",
+    )
     p.add_argument(
         "--glb", type=Path, help="binary glTF: objects named by key, pair attributes in the extras"
     )
@@ -294,10 +308,16 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         help="export the pairs mined for this snapshot (with pattern 3) instead of the scene's",
     )
+    p.add_argument("--png", type=Path, help="evaluation: PNG strip of the attempt (before, grasped, lifted)")
+    p.add_argument(
+        "--attempt", type=int, default=0, help="evaluation: the attempt of a clutter-removal round"
+    )
     p.set_defaults(func=cmd_export)
 
     p = sub.add_parser(
-        "evaluate", help="detect grasps on held-out scenes, AS and CFR, and the report (resumable)"
+        "evaluate",
+        help="detect grasps on held-out scenes: AS, CFR, GSR (executed in MuJoCo), clutter removal "
+        "(GCR), and the report (resumable)",
     )
     p.add_argument("manifest", type=Path, help="evaluation manifest (schemas/eval-manifest.v1.json)")
     p.add_argument(
@@ -306,7 +326,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_run_options(p, stages=False)
     p.set_defaults(func=cmd_evaluate)
 
-    p = sub.add_parser("report", help="Table-1 report of evaluations: Markdown, JSON, PNG")
+    p = sub.add_parser("report", help="Table-1 and Table-2 report of evaluations: Markdown, JSON, PNG")
     p.add_argument("dirs", type=Path, nargs="+", help="evaluation directories, side by side")
     p.add_argument("--out", type=Path, default=None, help="report folder (default: the one evaluation's)")
     p.set_defaults(func=cmd_report)

@@ -10,6 +10,8 @@ anything shaped like them:
 * `scene_glb` — the posed object meshes, the tray and the pairs as thin cylinders, one binary glTF,
   objects named by key and each pair's attributes in its glTF extras.
 * `contacts_ply` — the contacts as a PLY point set with the pairs' attributes as properties.
+* `attempt_png` — an evaluation's grasp attempt as a strip of 3D panels (before, grasped,
+  lifted): the posed objects, the grasped one highlighted, and the gripper.
 
 Surface extraction uses `skimage.measure.marching_cubes` (scikit-image) when installed; without it
 the surface panel falls back to a point plot of the voxels near the zero level.
@@ -37,7 +39,15 @@ from mpl_toolkits.mplot3d.art3d import Line3DCollection, Poly3DCollection
 from datagen.antipodal import face_normals
 from datagen.tsdf import surface_mesh
 
-__all__ = ["contacts_ply", "marching_cubes_surface", "object_png", "readable_pairs", "scene_glb", "scene_png"]
+__all__ = [
+    "attempt_png",
+    "contacts_ply",
+    "marching_cubes_surface",
+    "object_png",
+    "readable_pairs",
+    "scene_glb",
+    "scene_png",
+]
 
 POSITIVE = "#1a9e1a"  # green: label true
 NEGATIVE = "#d62020"  # red: label false
@@ -555,3 +565,55 @@ def contacts_ply(
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_bytes(("\n".join(header) + "\n").encode() + table.tobytes())
     return path
+
+
+# ----------------------------------------------------------------------------------- attempts
+
+GRIPPER_BLUE = (0.35, 0.55, 0.9)
+TARGET_ORANGE = (0.95, 0.6, 0.25)
+
+
+def attempt_png(
+    panels: Sequence[tuple[Sequence[trimesh.Trimesh], Sequence[trimesh.Trimesh], str]],
+    path: str | Path,
+    *,
+    highlight: int = -1,
+    title: str | None = None,
+    view: tuple[float, float] = (25.0, -60.0),
+    dpi: int = 90,
+) -> Path:
+    """PNG strip of a grasp attempt, one 3D panel per moment (e.g. before, grasped, lifted).
+
+    `panels`: per moment (object meshes posed in the world, gripper part meshes posed in the
+    world, panel title). Object `highlight` is orange, the others grey, the gripper blue and
+    translucent. Every panel shows the same box: around the gripper and the highlighted object
+    over all moments (all the objects where nothing is highlighted), so motion reads across the
+    strip. Returns ``path``.
+    """
+    focus = []
+    for objects, gripper, _ in panels:
+        focus += [m.vertices for m in gripper]
+        if 0 <= highlight < len(objects):
+            focus.append(objects[highlight].vertices)
+        elif not gripper:
+            focus += [m.vertices for m in objects]
+    points = np.concatenate(focus) if focus else np.zeros((1, 3))
+    lo, hi = points.min(0) - 0.03, points.max(0) + 0.03
+    fig = Figure(figsize=(4.2 * len(panels), 4.4))
+    for i, (objects, gripper, label) in enumerate(panels):
+        ax = fig.add_subplot(1, len(panels), i + 1, projection="3d", computed_zorder=False)
+        for k, mesh in enumerate(objects):
+            near = ((mesh.bounds[1] >= lo) & (mesh.bounds[0] <= hi)).all()
+            if near:
+                base = TARGET_ORANGE if k == highlight else MESH_GREY
+                _draw_mesh(ax, np.asarray(mesh.vertices), np.asarray(mesh.faces), base)
+        for mesh in gripper:
+            _draw_mesh(ax, np.asarray(mesh.vertices), np.asarray(mesh.faces), GRIPPER_BLUE, alpha=0.55)
+        _equal_aspect(ax, lo, hi)
+        ax.view_init(*view)
+        _style_3d(ax)
+        ax.set_title(label, fontsize=9)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 0.94))
+    return _save(fig, path, dpi)

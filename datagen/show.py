@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -191,4 +192,135 @@ def export_scene(
         )
     if ply is not None:
         written.append(contacts_ply(pairs["p1"], pairs["p2"], {"label": pairs["label"], **extras}, ply))
+    return written
+
+
+def _attempt_arrays(record: Record, key: str, attempt: int) -> dict[str, Any]:
+    """One attempt of an evaluation, as `export_attempt` draws it: object keys, poses at its start
+    [K,4,4] (NaN: not there), the poses [3,K,4,4], hand frames [3,4,4] and openings [3] of its
+    moments (NaN where nothing was executed), the grasp frame, opening and contacts, its object
+    (-1 none) and outcome."""
+    stages = record.manifest["dataset"]["stages"]
+    item = read_item(record, "evaluate", key) if "evaluate" in stages else None
+    if item is not None:
+        ds, at = item["datasets"], item["attrs"]
+        k = len(ds["object_ids"])
+        return {
+            "keys": [b.decode() for b in ds["object_ids"]],
+            "start": ds.get("resettled_poses", ds["object_poses"]),
+            "phase_poses": ds.get("phase_object_poses", np.full((3, k, 4, 4), np.nan)),
+            "phase_hand": ds.get("phase_hand_poses", np.full((3, 4, 4), np.nan)),
+            "phase_opening": ds.get("phase_openings", np.full(3, np.nan)),
+            "grasp": ds["grasp_pose"],
+            "opening": float(at["opening"]),
+            "contacts": ds["contacts"],
+            "object": int(at["executed_object"] if at["executed_object"] >= 0 else at["grasped_object"]),
+            "reason": at["reason"] or ("no grasp found" if not at["found"] else "not executed"),
+            "success": bool(at["success"]),
+            "round": False,
+        }
+    item = read_item(record, "clutter", key) if "clutter" in stages else None
+    if item is None:
+        have = sorted(record.item_locations("evaluate")) + sorted(record.item_locations("clutter"))
+        listed = ", ".join(have[:5]) + (", ..." if len(have) > 5 else "") if have else "none"
+        raise DatagenError(
+            f"{record.directory}: no attempt or round {key!r} in this evaluation ({listed}); "
+            f"list them with `datagen ls {record.directory} evaluation` or `... clutter`"
+        )
+    ds = item["datasets"]
+    done = len(ds["attempts/success"])
+    if not 0 <= attempt < done:
+        raise DatagenError(
+            f"{record.directory}: round {key!r} has {done} attempts (0-{done - 1}), not {attempt}"
+        )
+
+    def row(name: str) -> Any:
+        return ds[f"attempts/{name}"][attempt]
+
+    grasped = int(row("grasped"))
+    return {
+        "keys": [b.decode() for b in ds["object_ids"]],
+        "start": row("start_poses"),
+        "phase_poses": row("phase_object_poses"),
+        "phase_hand": row("phase_hand_poses"),
+        "phase_opening": row("phase_openings"),
+        "grasp": row("grasp_pose"),
+        "opening": float(row("opening")),
+        "contacts": row("contacts"),
+        "object": grasped if grasped >= 0 else int(row("target")),
+        "reason": row("reason").decode(),
+        "success": bool(row("success")),
+        "round": True,
+    }
+
+
+def export_attempt(
+    directory: Path, key: str, *, glb: Path | None = None, png: Path | None = None, attempt: int = 0
+) -> list[Path]:
+    """Write one grasp attempt of an evaluation, so one can see why it failed: `key` an attempt
+    of the evaluate stage ('<set>.n05.00003') or a clutter-removal round ('<set>.n05.r00000',
+    its attempt number `attempt`).
+
+    `glb`: the objects where the attempt started (nodes named by object key, a repeated object's
+    instances '<key>#<n>'), the tray, the gripper at the grasp with its opening (nodes
+    'gripper_<k>') and the contact pair (green: success; extras: reason). `png`: a strip of
+    3D panels before (hand at the pregrasp pose), grasped (end of closing), lifted (end of the
+    hold), the grasped (or targeted) object orange (`datagen.preview.attempt_png`).
+    """
+    from datagen.gripper import load_gripper
+    from datagen.preview import attempt_png
+
+    record = Record.load(directory)
+    if "evaluate" not in record.manifest:
+        raise DatagenError(
+            f"{record.directory}: not an evaluation; export a scene with `datagen export DIR SCENE`"
+        )
+    a = _attempt_arrays(record, key, attempt)
+    gripper = load_gripper(record.manifest["evaluate"]["gripper"])
+    names = [
+        k if a["keys"][:i].count(k) == 0 else f"{k}#{a['keys'][:i].count(k)}" for i, k in enumerate(a["keys"])
+    ]
+    meshes = {}
+    for k in dict.fromkeys(a["keys"]):
+        obj = read_item(record, "objects", k)["datasets"]
+        meshes[k] = trimesh.Trimesh(obj["vertices"], obj["faces"], process=False)
+
+    def posed(poses: np.ndarray) -> tuple[list[trimesh.Trimesh], list[str], int]:
+        there = [i for i in range(len(poses)) if np.isfinite(poses[i]).all()]
+        out = [meshes[a["keys"][i]].copy().apply_transform(np.asarray(poses[i], np.float64)) for i in there]
+        return out, [names[i] for i in there], there.index(a["object"]) if a["object"] in there else -1
+
+    def hand(pose: np.ndarray, opening: float) -> list[trimesh.Trimesh]:
+        if not (np.isfinite(pose).all() and np.isfinite(opening)):
+            return []
+        frame = np.asarray(pose, np.float64)
+        return [m.copy().apply_transform(frame @ p) for m, p in gripper.collision_meshes(float(opening))]
+
+    written = []
+    if glb is not None:
+        objects, labels, _ = posed(a["start"])
+        fingers = hand(a["grasp"], a["opening"])
+        pairs = 1 if np.isfinite(a["contacts"]).all() else 0
+        written.append(
+            scene_glb(
+                objects + fingers,
+                a["contacts"][:pairs, :],
+                a["contacts"][1 : 1 + pairs, :],
+                np.full(pairs, a["success"]),
+                glb,
+                names=labels + [f"gripper_{i}" for i in range(len(fingers))],
+                pair_extras={"reason": np.array([a["reason"]] * pairs)},
+            )
+        )
+    if png is not None:
+        if not np.isfinite(a["phase_hand"]).all():
+            raise DatagenError(
+                f"{record.directory}: attempt {key!r} executed no grasp ({a['reason']}): no strip to draw"
+            )
+        panels = []
+        for moment, title in enumerate(("before", "grasped", "lifted")):
+            objects, _, target = posed(a["phase_poses"][moment])
+            panels.append((objects, hand(a["phase_hand"][moment], a["phase_opening"][moment]), title))
+        which = f"{key} attempt {attempt}" if a["round"] else key
+        written.append(attempt_png(panels, png, highlight=target, title=f"{which}: {a['reason']}"))
     return written

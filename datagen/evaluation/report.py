@@ -1,16 +1,20 @@
-"""`datagen report EVAL_DIR [EVAL_B ...]`: the paper's Table 1 layout for one or more evaluations.
+"""`datagen report EVAL_DIR [EVAL_B ...]`: the paper's Table 1 and Table 2 layouts for evaluations.
 
-Per object set × clutter level (a cell) and evaluation: the attempts (scenes), the share that
-found a grasp, and over the found grasps the mean AS (95% bootstrap interval), the share with AS ≥
-the threshold, CFR and tray-exempt CFR (95% Wilson intervals). Where a cell's set is one of the
-paper's (primitives, procedural, or a set named kit), the paper's CPN and VGN rows stand beside it.
-Written as Markdown, JSON and a PNG (metric against clutter level, a line per set and evaluation).
+Table 1, per object set × clutter level (a cell) and evaluation: the attempts (scenes), the share
+that found a grasp, and over the found grasps the mean AS (95% bootstrap interval), the share with
+AS ≥ the threshold, CFR and tray-exempt CFR, and over the executed grasps GSR (95% Wilson
+intervals). Where a cell's set is one of the paper's (primitives, procedural, or a set named kit),
+the paper's CPN and VGN rows stand beside it. Table 2 (clutter removal), per cell: the rounds, GSR
+over their attempts and GCR over their objects (Wilson intervals), how the rounds ended; the
+paper's Table 2 (real robot, other object sets) follows it for reference. Written as Markdown,
+JSON and a PNG (metric against clutter level, a line per set and evaluation).
 """
 
 from __future__ import annotations
 
 import json
 import math
+from collections import Counter
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +54,39 @@ PAPER_TABLE1: dict[str, dict[int, dict[str, tuple[float, float, float]]]] = {
     },
 }
 PAPER_METHODS = ("CPN", "VGN")
+# Cai et al., CoRL 2022, Table 2 (GSR % / GCR %, real robot, m objects x n rounds): method → set.
+PAPER_TABLE2: dict[str, dict[str, tuple[float, float]]] = {
+    "GPD": {
+        "Mugs (4x5)": (58.06, 90.00),
+        "Fruits (8x5)": (43.59, 85.00),
+        "Household (8x5)": (68.42, 97.50),
+        "Adversarial (8x5)": (70.91, 97.50),
+    },
+    "VGN": {
+        "Mugs (4x5)": (80.00, 100.0),
+        "Fruits (8x5)": (56.25, 90.00),
+        "Household (8x5)": (39.74, 77.50),
+        "Adversarial (8x5)": (41.56, 80.00),
+    },
+    "VPN": {
+        "Mugs (4x5)": (100.0, 100.0),
+        "Fruits (8x5)": (84.78, 97.50),
+        "Household (8x5)": (86.97, 100.0),
+        "Adversarial (8x5)": (73.85, 97.50),
+    },
+    "VPN+GPRN": {
+        "Mugs (4x5)": (100.0, 100.0),
+        "Fruits (8x5)": (81.63, 100.0),
+        "Household (8x5)": (90.91, 100.0),
+        "Adversarial (8x5)": (78.43, 100.0),
+    },
+    "CPN": {
+        "Mugs (4x5)": (100.0, 100.0),
+        "Fruits (8x5)": (93.02, 100.0),
+        "Household (8x5)": (95.24, 100.0),
+        "Adversarial (8x5)": (85.11, 100.0),
+    },
+}
 
 
 def wilson_interval(successes: int, n: int, z: float = Z95) -> tuple[float, float]:
@@ -93,6 +130,7 @@ def evaluation_summary(directory: Path) -> dict[str, Any]:
         raise DatagenError(f"{record.path}: not an evaluation (made by `datagen evaluate`)")
     p = record.manifest["evaluate"]
     attempts = [attrs for _, attrs in iter_attrs(record, "evaluate")]
+    rounds = [attrs for _, attrs in iter_attrs(record, "clutter")] if "clutter" in record.manifest else []
     cells = []
     for name in p["sets"]:
         for level in p["clutter"]:
@@ -115,8 +153,11 @@ def evaluation_summary(directory: Path) -> dict[str, Any]:
                     "as_share": _rate([s >= threshold for s in scores]),
                     "cfr": _rate([a["collision_free"] for a in found]),
                     "cfr_tray_exempt": _rate([a["collision_free_tray_exempt"] for a in found]),
+                    **_execution(rows),
                 }
             )
+    if not p["scenes_per_cell"]:
+        cells = []
     steps: dict[str, list[float]] = {}
     for a in attempts:
         for step, seconds in json.loads(a["timings"]).items():
@@ -127,10 +168,65 @@ def evaluation_summary(directory: Path) -> dict[str, Any]:
         "scorer": p["scorer"],
         "as_threshold": p["metrics"]["as_threshold"],
         "attempts": len(attempts),
-        "failed": len(record.stage_failed("evaluate")),
+        "failed": len(record.stage_failed("evaluate")) + len(record.stage_failed("clutter")),
         "cells": cells,
+        "rounds": _round_cells(p, rounds),
         "mean_seconds": {step: float(np.mean(v)) for step, v in sorted(steps.items())},
     }
+
+
+def _execution(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """GSR of a Table-1 cell's attempts: over the executed grasps, ours and the authors' rule, the
+    approach contacts, and the re-settle drift (median and largest of the scenes' largest)."""
+    executed = [a for a in rows if a["executed"]]
+    drift = np.array([a["resettle_drift_max"] for a in rows if np.isfinite(a["resettle_drift_max"])])
+    return {
+        "executed": len(executed),
+        "gsr": _rate([a["success"] for a in executed]),
+        "gsr_gap": _rate([a["success_gap"] for a in executed]),
+        "approach_contact": _rate([a["approach_contact"] for a in executed]),
+        "reasons": dict(sorted(Counter(a["reason"] for a in executed).items())),
+        "resettle_drift_median": float(np.median(drift)) if len(drift) else math.nan,
+        "resettle_drift_max": float(drift.max()) if len(drift) else math.nan,
+    }
+
+
+def _round_cells(p: dict[str, Any], rounds: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Table-2 cells: per object set × clutter level, the rounds, GSR over their attempts, GCR over
+    their objects, the objects removed by hand or lost, how the rounds ended."""
+    cells = []
+    for name in p["sets"]:
+        for level in p["clutter"]:
+            rows = [r for r in rounds if r["object_set"] == name and r["clutter"] == level]
+            if not rows:
+                continue
+            attempts, successes = sum(r["attempts"] for r in rows), sum(r["successes"] for r in rows)
+            objects, removed = sum(r["objects"] for r in rows), sum(r["removed_by_grasp"] for r in rows)
+            gsr, gcr = wilson_interval(successes, attempts), wilson_interval(removed, objects)
+            cells.append(
+                {
+                    "set": name,
+                    "clutter": level,
+                    "rounds": len(rows),
+                    "attempts": attempts,
+                    "objects": objects,
+                    "gsr": {
+                        "value": successes / attempts if attempts else math.nan,
+                        "ci95": list(gsr),
+                        "count": successes,
+                    },
+                    "gcr": {
+                        "value": removed / objects if objects else math.nan,
+                        "ci95": list(gcr),
+                        "count": removed,
+                    },
+                    "removed_by_hand": sum(r["removed_by_hand"] for r in rows),
+                    "left_tray": sum(r["left_tray"] for r in rows),
+                    "end_reasons": dict(sorted(Counter(r["end_reason"] for r in rows).items())),
+                    "resettle_drift_max": max(r["resettle_drift_max"] for r in rows),
+                }
+            )
+    return cells
 
 
 def _label(summary: dict[str, Any], labels: list[str]) -> str:
@@ -158,19 +254,22 @@ def markdown(summaries: list[dict[str, Any]]) -> str:
     )
     by_key = [{(c["set"], c["clutter"]): c for c in s["cells"]} for s in summaries]
     paper = any(k[2] for k in keys)
-    head = ["set", "#"] + [f"{label} AS / CFR / CFR tray exempt (found)" for label in labels]
-    head += [f"paper {m} AS / CFR tray exempt" for m in PAPER_METHODS] if paper else []
-    lines = [
-        "## AS / CFR (Table 1 layout)",
-        "",
-        "AS: mean antipodal score of the found grasps at the true surfaces; CFR: % of found grasps "
-        "touching no object, tray or ground; tray exempt: touching no object (the authors' rule, "
-        "comparable to the paper's CFR); found: scenes with a grasp / scenes. Paper rows: Cai et "
-        "al., CoRL 2022, Table 1.",
-        "",
-        "| " + " | ".join(head) + " |",
-        "|" + "---|" * len(head),
-    ]
+    head = ["set", "#"] + [f"{label} AS / CFR / CFR tray exempt / GSR (found)" for label in labels]
+    head += [f"paper {m} AS / CFR / GSR" for m in PAPER_METHODS] if paper else []
+    lines = []
+    if keys:
+        lines += [
+            "## AS / CFR / GSR (Table 1 layout)",
+            "",
+            "AS: mean antipodal score of the found grasps at the true surfaces; CFR: % of found grasps "
+            "touching no object, tray or ground; tray exempt: touching no object (the authors' rule, "
+            "comparable to the paper's CFR); GSR: % of the executed grasps holding one object lifted "
+            "in MuJoCo; found: scenes with a grasp / scenes. Paper rows: Cai et al., CoRL 2022, "
+            "Table 1 (its GSR from Isaac Gym).",
+            "",
+            "| " + " | ".join(head) + " |",
+            "|" + "---|" * len(head),
+        ]
     for name, level, paper_set in keys:
         row = [name, str(level)]
         for cells in by_key:
@@ -179,12 +278,14 @@ def markdown(summaries: list[dict[str, Any]]) -> str:
                 row.append("–")
                 continue
             rates = f"{_fmt(c['cfr']['value'], 1, 100)} / {_fmt(c['cfr_tray_exempt']['value'], 1, 100)}"
+            rates += f" / {_fmt(c['gsr']['value'], 1, 100)}"
             row.append(f"{_fmt(c['as_mean']['value'], 3)} / {rates} ({c['found']['count']}/{c['scenes']})")
         if paper:
             for method in PAPER_METHODS:
                 ref = PAPER_TABLE1.get(paper_set or "", {}).get(level, {}).get(method)
-                row.append("–" if ref is None else f"{ref[0]:.3f} / {ref[1]:.1f}")
+                row.append("–" if ref is None else f"{ref[0]:.3f} / {ref[1]:.1f} / {ref[2]:.1f}")
         lines.append("| " + " | ".join(row) + " |")
+    lines += _table2(summaries, labels)
     for summary, label in zip(summaries, labels, strict=True):
         threshold = summary["as_threshold"]
         lines += [
@@ -210,6 +311,39 @@ def markdown(summaries: list[dict[str, Any]]) -> str:
                 + " | ".join(metrics)
                 + " |"
             )
+        if summary["cells"]:
+            lines += [
+                "",
+                "| set | # | executed | GSR % | GSR, finger gap > 3 mm % | approach contact % | outcomes | "
+                "re-settle drift median / max mm |",
+                "|---|---|---|---|---|---|---|---|",
+            ]
+            for c in summary["cells"]:
+                reasons = ", ".join(f"{k} {v}" for k, v in c["reasons"].items()) or "–"
+                drift = (
+                    f"{_fmt(c['resettle_drift_median'], 2, 1000)} / {_fmt(c['resettle_drift_max'], 1, 1000)}"
+                )
+                lines.append(
+                    f"| {c['set']} | {c['clutter']} | {c['executed']} | {_interval(c['gsr'], 1, 100)} | "
+                    f"{_interval(c['gsr_gap'], 1, 100)} | {_interval(c['approach_contact'], 1, 100)} | "
+                    f"{reasons} | {drift} |"
+                )
+        if summary["rounds"]:
+            lines += [
+                "",
+                "Clutter removal: GSR over the rounds' attempts, GCR over their objects; objects removed by "
+                "hand, lost from the tray; how the rounds ended.",
+                "",
+                "| set | # | rounds | attempts | objects | GSR % | GCR % | by hand | left tray | ended |",
+                "|---|---|---|---|---|---|---|---|---|---|",
+            ]
+            for c in summary["rounds"]:
+                ended = ", ".join(f"{k} {v}" for k, v in c["end_reasons"].items())
+                rates = f"{_interval(c['gsr'], 1, 100)} | {_interval(c['gcr'], 1, 100)}"
+                lines.append(
+                    f"| {c['set']} | {c['clutter']} | {c['rounds']} | {c['attempts']} | {c['objects']} | "
+                    f"{rates} | {c['removed_by_hand']} | {c['left_tray']} | {ended} |"
+                )
         seconds = summary["mean_seconds"]
         if seconds:
             lines += [
@@ -219,29 +353,78 @@ def markdown(summaries: list[dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _table2(summaries: list[dict[str, Any]], labels: list[str]) -> list[str]:
+    """The clutter-removal table (the layout of the paper's Table 2: GSR / GCR) and the paper's
+    rows, which come from a real robot on other object sets, for reference."""
+    keys = list(dict.fromkeys((c["set"], c["clutter"]) for s in summaries for c in s["rounds"]))
+    if not keys:
+        return []
+    by_key = [{(c["set"], c["clutter"]): c for c in s["rounds"]} for s in summaries]
+    head = ["set", "#"] + [f"{label} GSR / GCR (rounds)" for label in labels]
+    lines = [
+        "",
+        "## GSR / GCR, clutter removal (Table 2 layout)",
+        "",
+        "Rounds of observe, detect, execute in MuJoCo until the tray is empty, no grasp is found or "
+        "the failure rule ends them; GSR: % of attempts holding one object lifted; GCR: % of the "
+        "objects removed by grasps.",
+        "",
+        "| " + " | ".join(head) + " |",
+        "|" + "---|" * len(head),
+    ]
+    for name, level in keys:
+        row = [name, str(level)]
+        for cells in by_key:
+            c = cells.get((name, level))
+            row.append(
+                "–"
+                if c is None
+                else f"{_fmt(c['gsr']['value'], 1, 100)} / {_fmt(c['gcr']['value'], 1, 100)} ({c['rounds']})"
+            )
+        lines.append("| " + " | ".join(row) + " |")
+    sets = list(next(iter(PAPER_TABLE2.values())))
+    lines += [
+        "",
+        "The paper's Table 2 (Cai et al., CoRL 2022; a real Franka robot, m objects x n rounds, "
+        "GSR % / GCR %):",
+        "",
+        "| method | " + " | ".join(sets) + " |",
+        "|" + "---|" * (len(sets) + 1),
+    ]
+    for method, row in PAPER_TABLE2.items():
+        lines.append(f"| {method} | " + " | ".join(f"{row[s][0]:.2f} / {row[s][1]:.2f}" for s in sets) + " |")
+    return lines
+
+
 _PANELS = (
     ("as_mean", "AS mean", 1.0),
     ("as_share", "AS ≥ threshold (%)", 100.0),
     ("cfr", "CFR (%)", 100.0),
     ("cfr_tray_exempt", "CFR, tray exempt (%)", 100.0),
+    ("gsr", "GSR (%)", 100.0),
 )
+# Panels of the clutter-removal cells.
+_ROUND_PANELS = (("gsr", "clutter removal: GSR (%)", 100.0), ("gcr", "clutter removal: GCR (%)", 100.0))
 
 
 def plot(summaries: list[dict[str, Any]], path: Path) -> Path:
     """PNG of each metric against clutter level: a line per object set and evaluation, 95% bars."""
     names = [s["scorer"]["name"] for s in summaries]
-    fig = Figure(figsize=(11, 8))
+    fig = Figure(figsize=(15, 8))
     FigureCanvasAgg(fig)
-    axes = fig.subplots(2, 2).ravel()
-    for ax, (metric, title, scale) in zip(axes, _PANELS, strict=True):
+    axes = fig.subplots(2, 4).ravel()
+    panels = [("cells", *panel) for panel in _PANELS] + [("rounds", *panel) for panel in _ROUND_PANELS]
+    axes[-1].set_visible(False)  # 7 panels
+    for ax, (table, metric, title, scale) in zip(axes[: len(panels)], panels, strict=True):
         for summary in summaries:
             label = _label(summary, names)
-            for name in dict.fromkeys(c["set"] for c in summary["cells"]):
-                cells = [c for c in summary["cells"] if c["set"] == name]
+            for name in dict.fromkeys(c["set"] for c in summary[table]):
+                cells = [c for c in summary[table] if c["set"] == name]
                 x = np.array([c["clutter"] for c in cells], float)
                 y = np.array([c[metric]["value"] for c in cells]) * scale
                 lo, hi = (np.array([c[metric]["ci95"][i] for c in cells]) * scale for i in (0, 1))
-                ax.errorbar(x, y, yerr=[y - lo, hi - y], marker="o", capsize=3, label=f"{label}: {name}")
+                bars = np.maximum([y - lo, hi - y], 0.0)  # Wilson's end at p = 1 may round below p
+                ax.errorbar(x, y, yerr=bars, marker="o", capsize=3, label=f"{label}: {name}")
         ax.set_title(title)
         ax.set_xlabel("objects in the tray")
         ax.grid(alpha=0.3)
