@@ -1,5 +1,5 @@
 """`datagen evaluate` through the runner on tiny scenes: layout, determinism, resume, seeds, objects
-from another dataset, user scorers, bad manifests, the report."""
+from another dataset, user scorers, bad manifests, the report, the export of an attempt."""
 
 from __future__ import annotations
 
@@ -19,6 +19,8 @@ from datagen.cli.main import main
 from datagen.stages import get_stage
 
 from datagen.errors import ManifestError
+from datagen.evaluation.clutter import FATES
+from datagen.evaluation.execute import ATTEMPT_REASONS
 from datagen.evaluation.manifest import load_evaluation
 from datagen.evaluation.report import bootstrap_interval, wilson_interval
 from datagen.evaluation.run import run_evaluation
@@ -52,6 +54,9 @@ limit = 6
 num_views = 6
 width = 160
 height = 120
+
+[clutter_removal]
+rounds_per_cell = 1
 """
 
 
@@ -103,7 +108,30 @@ def test_evaluation_verifies_and_holds_its_invariants(tiny):
         assert at["collision_free"] == (not any(flags))
         assert at["collision_free_tray_exempt"] == (not at["collides_objects"])
         assert at["grasped_key"] == ds["object_ids"][at["grasped_object"]].decode()
+        # executed in MuJoCo after the re-settle: an outcome, the pictures of its three moments
+        assert (
+            at["executed"]
+            and at["reason"] in ATTEMPT_REASONS
+            and at["success"] == (at["reason"] == "success")
+        )
+        assert ds["phase_object_poses"].shape == (3, len(ds["object_ids"]), 4, 4)
+        assert at["resettle_at_rest"] and at["resettle_drift_max"] < 0.005
+        if at["success"]:
+            assert at["object_rise"] >= 0.15 and at["held_object"] >= 0 and at["finger_gap"] > 0.003
     assert found >= 2
+    rounds = dict(iter_items(record, "clutter"))
+    assert sorted(rounds) == ["prims.n02.r00000", "prims.n03.r00000"]
+    for item in rounds.values():
+        ds, at = item["datasets"], item["attrs"]
+        fate = [f.decode() for f in ds["object_fate"]]
+        counts = [at[name] for name in ("remaining", "removed_by_grasp", "removed_by_hand", "left_tray")]
+        assert counts == [fate.count(f) for f in FATES] and sum(counts) == at["objects"] == len(fate)
+        assert (
+            len(ds["attempts/success"]) == at["attempts"] and at["successes"] == ds["attempts/success"].sum()
+        )
+        assert at["gcr"] == at["removed_by_grasp"] / at["objects"]
+        assert at["end_reason"] in ("empty", "no_grasp", "max_attempts")
+        assert at["attempts"] <= at["max_attempts"] == 3 * at["objects"]
     assert any(line.split()[:2] == ["evaluate", "complete"] for line in dataset_status(out).splitlines())
 
 
@@ -113,7 +141,10 @@ def test_same_content_whatever_the_worker_count(tiny):
     assert contents(base / "j1") == contents(base / "j2")
 
 
-def test_killed_and_resumed_evaluation_gives_the_same_content(tiny, tmp_path):
+@pytest.mark.parametrize("stage, shards", [("evaluate", 4), ("clutter", 2)])
+def test_killed_and_resumed_evaluation_gives_the_same_content(tiny, tmp_path, stage, shards):
+    """Killed once the first shard of `stage` (of its `shards`) is in the record: attempts, or a
+    clutter-removal round, in flight are redone with the same content."""
     base, path, _ = tiny
     out = tmp_path / "killed"
     cmd = [*DATAGEN, "evaluate", str(path), "--out", str(out), "--no-progress"]
@@ -121,17 +152,17 @@ def test_killed_and_resumed_evaluation_gives_the_same_content(tiny, tmp_path):
     deadline = time.time() + 120
     while time.time() < deadline and proc.poll() is None:
         try:
-            shards = json.loads((out / "dataset.json").read_text())["shards"]
+            recorded = json.loads((out / "dataset.json").read_text())["shards"]
         except (FileNotFoundError, json.JSONDecodeError):
-            shards = []
-        if any(s["stage"] == "evaluate" for s in shards):
+            recorded = []
+        if any(s["stage"] == stage for s in recorded):
             break
         time.sleep(0.02)
     assert proc.poll() is None, "evaluation finished before it could be killed; make it longer"
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     partial = Record.load(out)
-    assert 1 <= len(partial.stage_shards("evaluate")) < 4
+    assert 1 <= len(partial.stage_shards(stage)) < shards
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert contents(out) == contents(base / "j1")
@@ -252,6 +283,13 @@ def test_bad_evaluation_manifests_are_refused_before_any_work(tiny, tmp_path):
         (tmp_path / "model.pt").write_bytes(b"not a checkpoint")
         with pytest.raises(ManifestError, match=r"datagen\.cpn"):
             load_evaluation(write(tmp_path, TINY.format(extra='scorer = "cpn:model.pt"\n')))
+    nothing = TINY.format(extra="scenes_per_cell = 0\n").replace("rounds_per_cell = 1", "rounds_per_cell = 0")
+    nothing = nothing.replace("scenes_per_cell = 2\n", "")
+    with pytest.raises(ManifestError, match="nothing to evaluate"):
+        load_evaluation(write(tmp_path, nothing))
+    rule = TINY.format(extra="") + 'failure_rule = "give_up"\n'
+    with pytest.raises(ManifestError, match="'clutter_removal.failure_rule' = 'give_up' is not one of"):
+        load_evaluation(write(tmp_path, rule))
     bad = write(tmp_path, TINY.format(extra="shard_sise = 3\n"))
     assert main(["evaluate", str(bad), "--out", str(tmp_path / "never")]) == 2
     assert not (tmp_path / "never").exists()
@@ -266,15 +304,48 @@ def test_report_puts_evaluations_side_by_side(tiny, tmp_path, capsys):
     assert main(["report", str(base / "j1"), str(other)]) == 2  # two evaluations need --out
     assert main(["report", str(base / "j1"), str(other), "--out", str(tmp_path / "rep")]) == 0
     text = (tmp_path / "rep" / "report.md").read_text()
-    columns = [f"{s} AS / CFR / CFR tray exempt (found)" for s in ("analytic", "random")]
-    columns += [f"paper {m} AS / CFR tray exempt" for m in ("CPN", "VGN")]
+    columns = [f"{s} AS / CFR / CFR tray exempt / GSR (found)" for s in ("analytic", "random")]
+    columns += [f"paper {m} AS / CFR / GSR" for m in ("CPN", "VGN")]
     assert "| set | # | " + " | ".join(columns) + " |" in text
     assert "| prims | 2 |" in text and "| 0.987 / 98.1 |" not in text  # 2 objects is no paper cell
+    assert "| set | # | analytic GSR / GCR (rounds) | random GSR / GCR (rounds) |" in text  # Table 2
+    assert "| CPN | 100.00 / 100.00 | 93.02 / 100.00 |" in text  # the paper's Table 2 for reference
     report = json.loads((tmp_path / "rep" / "report.json").read_text())
-    cells = report["evaluations"][0]["cells"]
+    summary = report["evaluations"][0]
+    cells = summary["cells"]
     assert [(c["set"], c["clutter"], c["scenes"]) for c in cells] == [("prims", 2, 2), ("prims", 3, 2)]
+    attempts = dict(iter_items(Record.load(base / "j1"), "evaluate"))
+    for c in cells:
+        mine = [a["attrs"] for k, a in attempts.items() if k.startswith(f"prims.n{c['clutter']:02d}.")]
+        assert c["gsr"]["count"] == sum(a["success"] for a in mine)
+        assert c["executed"] == sum(a["executed"] for a in mine)
+    rounds = dict(iter_items(Record.load(base / "j1"), "clutter"))
+    for c in summary["rounds"]:
+        mine = rounds[f"prims.n{c['clutter']:02d}.r00000"]["attrs"]
+        assert c["gcr"]["value"] == mine["gcr"] and c["attempts"] == mine["attempts"]
     assert (tmp_path / "rep" / "report.png").stat().st_size > 10_000
-    assert "analytic AS / CFR / CFR tray exempt" in capsys.readouterr().out
+    assert "analytic AS / CFR / CFR tray exempt / GSR" in capsys.readouterr().out
+
+
+def test_export_writes_an_attempt_as_glb_and_strip(tiny, tmp_path, capsys):
+    import trimesh
+
+    base, _, _ = tiny
+    record = Record.load(base / "j1")
+    key, item = next((k, a) for k, a in iter_items(record, "evaluate") if a["attrs"]["executed"])
+    glb, png = tmp_path / "attempt.glb", tmp_path / "attempt.png"
+    assert main(["export", str(base / "j1"), key, "--glb", str(glb), "--png", str(png)]) == 0
+    scene = trimesh.load(glb)
+    objects = [k.decode() for k in item["datasets"]["object_ids"]]
+    assert set(objects) <= set(scene.geometry) and {"gripper_0", "tray", "pair_0"} <= set(scene.geometry)
+    assert scene.geometry["pair_0"].metadata["reason"] == item["attrs"]["reason"]
+    assert png.stat().st_size > 10_000
+    rounds = dict(iter_items(record, "clutter"))
+    key, item = next((k, r) for k, r in rounds.items() if r["attrs"]["attempts"])
+    last = item["attrs"]["attempts"] - 1
+    assert main(["export", str(base / "j1"), key, "--attempt", str(last), "--png", str(png)]) == 0
+    assert main(["export", str(base / "j1"), key, "--attempt", str(last + 1), "--png", str(png)]) == 2
+    assert f"has {last + 1} attempts" in capsys.readouterr().err
 
 
 def test_wilson_and_bootstrap_intervals():

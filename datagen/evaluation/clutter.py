@@ -19,9 +19,10 @@ The round ends when the tray is empty (``empty``), no grasp is found, by the fai
 after `max_attempts` (``max_attempts``). GCR = objects removed by grasps / objects; GSR =
 successful attempts / attempts.
 
-Attempt k is a function of what is stored about it alone: the poses it started from (`start`),
-which objects were still there, and the caller's generators for attempt k (views, noise,
-scorer): `observe` and `detect` receive k. So a round replays exactly from any attempt.
+Attempt k is a function of what is stored about it alone: the poses it started from (its row of
+``start_poses``: a fresh model of the objects there, at rest at those poses) and the caller's
+generators for attempt k (views, noise, scorer: `observe` and `detect` receive k). So a round
+replays exactly from any attempt (`replay_attempt`).
 """
 
 from __future__ import annotations
@@ -34,12 +35,28 @@ import numpy as np
 import trimesh
 
 from datagen.evaluation.detect import Detection
-from datagen.evaluation.execute import PHASES, ExecuteSetup, contact_name, execute_grasp, settle_scene
+from datagen.evaluation.execute import (
+    PHASES,
+    ExecuteSetup,
+    contact_name,
+    execute_grasp,
+    scene_at,
+    settle_scene,
+)
 from datagen.evaluation.metrics import MetricParams, TrueScene
+from datagen.evaluation.scene_model import SceneModel
 from datagen.physics import ObjectSpec
 from datagen.timing import timed
 
-__all__ = ["END_REASONS", "FAILURE_RULES", "FATES", "RoundRules", "clutter_round"]
+__all__ = [
+    "END_REASONS",
+    "FAILURE_RULES",
+    "FATES",
+    "RoundRules",
+    "attempt_at",
+    "clutter_round",
+    "replay_attempt",
+]
 
 FAILURE_RULES = ("remove_object", "end_round")
 END_REASONS = ("empty", "no_grasp", "failures", "max_attempts")
@@ -103,6 +120,92 @@ def _attempt_columns(k: int, num: int) -> dict[str, np.ndarray]:
     }
 
 
+def attempt_at(
+    k: int,
+    there: np.ndarray,
+    objects: list[ObjectSpec],
+    keys: list[str],
+    meshes: list[trimesh.Trimesh],
+    poses: np.ndarray,
+    observe: Observe,
+    detect: Detect,
+    setup: ExecuteSetup,
+    metrics: MetricParams,
+    scene: SceneModel | None = None,
+    timings: dict[str, float] | None = None,
+) -> tuple[dict[str, Any], int] | None:
+    """Attempt k on the objects `there` (indices into the round's objects) at `poses[there]`, at
+    rest: observe, detect, measure, execute. `scene`: their model at those poses (built here when
+    None). Returns None when no grasp is found, else (the attempt's row, `_attempt_columns` names,
+    object indices of the round; the object it targeted); the scene is left where it ended."""
+    timings = {} if timings is None else timings
+    here = [meshes[i] for i in there]
+    if scene is None:
+        scene = scene_at([objects[i] for i in there], [keys[i] for i in there], poses[there], setup, timings)
+    tsdf, weight = observe(k, here, poses[there])
+    grasp = detect(k, tsdf, weight).grasp
+    if grasp is None:
+        return None
+    with timed(timings, "metrics"):
+        truth = TrueScene(here, poses[there])
+        antipodal = truth.antipodal(grasp.pose, grasp.opening, metrics)
+        hit = truth.collisions(setup.gripper, grasp.pose, grasp.opening)
+        target = int(there[truth.nearest_object(grasp.pose[:3, 3])[0]])
+    with timed(timings, "execute"):
+        attempt = execute_grasp(
+            scene, grasp.pose, grasp.opening, setup.params, setup.protocol, truth, setup.gripper
+        )
+    to_round = np.append(there, -1)  # model index -> the round's object index; -1 stays -1
+    phases = np.full((len(PHASES), len(objects), 4, 4), np.nan)
+    phases[:, there] = attempt.phase_poses
+    row = {
+        "grasp_pose": grasp.pose,
+        "opening": grasp.opening,
+        "width": grasp.width,
+        "score": grasp.score,
+        "contacts": np.stack([grasp.p1, grasp.p2]),
+        "as_score": antipodal["as"],
+        "collision_free": not any(hit.values()),
+        "collision_free_tray_exempt": not hit["objects"],
+        "target": target,
+        "success": attempt.success,
+        "success_gap": attempt.success_gap,
+        "reason": attempt.reason,
+        "approach_contact": attempt.approach_contact,
+        "approach_contact_with": contact_name(attempt.approach_contact_with, [keys[i] for i in there]),
+        "approach_contact_distance": attempt.approach_contact_distance,
+        "grasped": to_round[attempt.grasped],
+        "held": to_round[attempt.held],
+        "rise": attempt.rise,
+        "motion_linear": attempt.motion_linear,
+        "motion_angular": attempt.motion_angular,
+        "finger_gap": attempt.finger_gap,
+        "closing_time": attempt.closing_time,
+        "phase_object_poses": phases,
+        "phase_hand_poses": attempt.phase_hand,
+        "phase_openings": attempt.phase_opening,
+    }
+    return row, target
+
+
+def replay_attempt(
+    k: int,
+    start: np.ndarray,
+    objects: list[ObjectSpec],
+    keys: list[str],
+    meshes: list[trimesh.Trimesh],
+    observe: Observe,
+    detect: Detect,
+    setup: ExecuteSetup,
+    metrics: MetricParams,
+) -> dict[str, Any] | None:
+    """Attempt k of a round again from its stored start poses `start` [K,4,4] (NaN: object not
+    there): the same row as the round's (`attempt_at`), given the same `observe` and `detect`."""
+    there = np.flatnonzero(np.isfinite(start).all(axis=(1, 2)))
+    step = attempt_at(k, there, objects, keys, meshes, start, observe, detect, setup, metrics)
+    return None if step is None else step[0]
+
+
 def clutter_round(
     objects: list[ObjectSpec],
     keys: list[str],
@@ -149,74 +252,32 @@ def clutter_round(
             drift[present], turn[present], resettle_time = settled.drift, settled.turn, settled.time
         state[present] = settled.poses
         cols["settle_time"][k], cols["settle_at_rest"][k] = settled.time, settled.at_rest
-        gone = present[~settled.scene.in_tray()]
+        scene = settled.scene
+        gone = present[~scene.in_tray()]
         fate[gone], removed_at[gone] = FATES.index("left_tray"), k
         in_tray = np.flatnonzero(fate == 0)
         if not len(in_tray):
             end = "empty"
             break
+        if len(gone):  # the attempt's model holds the objects in the tray only, as its row records
+            scene = scene_at(
+                [objects[i] for i in in_tray], [keys[i] for i in in_tray], state[in_tray], setup, timings
+            )
         cols["start_poses"][k, in_tray] = state[in_tray]
-        tsdf, weight = observe(k, [meshes[i] for i in in_tray], state[in_tray])
-        detection = detect(k, tsdf, weight)
-        grasp = detection.grasp
-        if grasp is None:
+        step = attempt_at(
+            k, in_tray, objects, keys, meshes, state, observe, detect, setup, metrics, scene, timings
+        )
+        if step is None:
             end = "no_grasp"
             break
         done = k + 1
-        with timed(timings, "metrics"):
-            truth = TrueScene([meshes[i] for i in in_tray], state[in_tray])
-            antipodal = truth.antipodal(grasp.pose, grasp.opening, metrics)
-            hit = truth.collisions(setup.gripper, grasp.pose, grasp.opening)
-            target = int(in_tray[truth.nearest_object(grasp.pose[:3, 3])[0]])
-        row = {
-            "grasp_pose": grasp.pose,
-            "opening": grasp.opening,
-            "width": grasp.width,
-            "score": grasp.score,
-            "contacts": np.stack([grasp.p1, grasp.p2]),
-            "as_score": antipodal["as"],
-            "collision_free": not any(hit.values()),
-            "collision_free_tray_exempt": not hit["objects"],
-            "target": target,
-        }
-        with timed(timings, "execute"):
-            # the model holds every object still built in, in the tray or not (left-tray ones lie
-            # outside it): the pregrasp check sees them all
-            model_truth = TrueScene([meshes[i] for i in present], state[present])
-            attempt = execute_grasp(
-                settled.scene,
-                grasp.pose,
-                grasp.opening,
-                setup.params,
-                setup.protocol,
-                model_truth,
-                setup.gripper,
-            )
-        to_global = np.append(present, -1)  # model index -> object index; -1 stays -1
-        row |= {
-            "success": attempt.success,
-            "success_gap": attempt.success_gap,
-            "reason": attempt.reason,
-            "approach_contact": attempt.approach_contact,
-            "approach_contact_with": contact_name(attempt.approach_contact_with, [keys[i] for i in present]),
-            "approach_contact_distance": attempt.approach_contact_distance,
-            "grasped": to_global[attempt.grasped],
-            "held": to_global[attempt.held],
-            "rise": attempt.rise,
-            "motion_linear": attempt.motion_linear,
-            "motion_angular": attempt.motion_angular,
-            "finger_gap": attempt.finger_gap,
-            "closing_time": attempt.closing_time,
-            "phase_hand_poses": attempt.phase_hand,
-            "phase_openings": attempt.phase_opening,
-        }
+        row, target = step
         for name, value in row.items():
             cols[name][k] = value
-        cols["phase_object_poses"][k][:, present] = attempt.phase_poses
-        state[present] = settled.scene.poses()
+        state[in_tray] = scene.poses()
         removed, how = -1, ""
-        if attempt.success:
-            removed, how = int(present[attempt.held]), "grasped"
+        if row["success"]:
+            removed, how = int(row["held"]), "grasped"
             streak_target, streak = -1, 0
         else:
             streak = streak + 1 if (rules.failure_rule == "end_round" or target == streak_target) else 1

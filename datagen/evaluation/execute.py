@@ -60,6 +60,7 @@ __all__ = [
     "Settled",
     "contact_name",
     "execute_grasp",
+    "scene_at",
     "settle_scene",
 ]
 
@@ -133,9 +134,9 @@ def _gripper(name: str) -> tuple[Gripper, HandSpec]:
 
 @dataclass(eq=False)
 class Settled:
-    """A scene model whose objects have settled (`settle_scene`): their `poses` [K,4,4] (object →
-    world), how long it took (s), whether they came to rest, and how far each moved from the poses
-    it started from (m, rad)."""
+    """A scene model whose objects have settled (`settle_scene`): the model reset to them at rest
+    at their `poses` [K,4,4] (object → world), how long it took (s), whether they came to rest,
+    and how far each moved from the poses it started from (m, rad)."""
 
     scene: SceneModel
     poses: np.ndarray
@@ -143,6 +144,30 @@ class Settled:
     at_rest: bool
     drift: np.ndarray
     turn: np.ndarray
+
+
+def scene_at(
+    objects: list[ObjectSpec],
+    keys: list[str],
+    poses: np.ndarray,
+    setup: ExecuteSetup,
+    timings: dict[str, float] | None = None,
+) -> SceneModel:
+    """The scene model of `objects` at `poses` [K,4,4] (object → world), at rest, hand parked;
+    `timings` receives the seconds of the build (``model``)."""
+    p = setup.params
+    with timed({} if timings is None else timings, "model"):
+        scene = build_scene_model(
+            objects,
+            keys,
+            setup.hand,
+            setup.profile,
+            gravity=p.gravity,
+            tray_friction=p.tray_friction,
+            rolling_friction=p.rolling_friction,
+        )
+    scene.set_poses(poses)
+    return scene
 
 
 def settle_scene(
@@ -157,21 +182,14 @@ def settle_scene(
     seconds of ``model`` (the build) and ``resettle``."""
     p = setup.params
     timings = {} if timings is None else timings
-    with timed(timings, "model"):
-        scene = build_scene_model(
-            objects,
-            keys,
-            setup.hand,
-            setup.profile,
-            gravity=p.gravity,
-            tray_friction=p.tray_friction,
-            rolling_friction=p.rolling_friction,
-        )
+    scene = scene_at(objects, keys, poses, setup, timings)
     with timed(timings, "resettle"):
-        scene.set_poses(poses)
         start = scene.poses()
         time, rest = settle(scene, p.settle_max_time, p.settle_window, p.settle_speed, p.settle_angular)
         end = scene.poses()
+        # restart at rest from the settled poses: what follows is a function of `end` alone (a
+        # fresh model of the same objects set to `end` behaves the same), so it replays from them
+        scene.set_poses(end)
     drift = np.linalg.norm(end[:, :3, 3] - start[:, :3, 3], axis=1)
     return Settled(scene, end, time, rest, drift, rotation_angles(start[:, :3, :3], end[:, :3, :3]))
 
