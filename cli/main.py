@@ -334,7 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="per-stage throughput on this machine")
     p.add_argument(
         "stage",
-        choices=["objects", "analyze", "validate", "scenes", "loader", "detect"],
+        choices=["objects", "analyze", "validate", "scenes", "loader", "detect", "gsr"],
         help="what to measure",
     )
     p.add_argument("--dir", default="data/quickstart", help="dataset for `bench loader`")

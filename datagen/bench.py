@@ -242,6 +242,12 @@ def bench_detect() -> str:
     return format_benchmark(run_benchmark())
 
 
+def bench_gsr() -> str:
+    from datagen.evaluation.bench_gsr import format_benchmark, run_benchmark
+
+    return format_benchmark(run_benchmark())
+
+
 BENCHES = {
     "objects": bench_objects,
     "analyze": bench_analyze,
@@ -249,6 +255,7 @@ BENCHES = {
     "scenes": bench_scenes,
     "loader": bench_loader,
     "detect": bench_detect,
+    "gsr": bench_gsr,
 }
 
 
