@@ -68,6 +68,22 @@ def _summary(stage: str, shard: ShardReader, key: str) -> dict[str, Any]:
             "pairs": int(counts.sum()),
             **{name: int(n) for name, n in zip(PATTERN_NAMES, counts, strict=False)},
         }
+    if stage == "evaluate":
+        return {
+            "objects": shapes["object_ids"][0],
+            "found": bool(attrs["found"]),
+            "as": round(float(attrs["as_score"]), 3),
+            "collision_free": bool(attrs["collision_free"]),
+            "outcome": attrs.get("reason") or "-",
+        }
+    if stage == "clutter":
+        return {
+            "objects": int(attrs["objects"]),
+            "attempts": int(attrs["attempts"]),
+            "gsr": round(float(attrs["gsr"]), 3),
+            "gcr": round(float(attrs["gcr"]), 3),
+            "ended": attrs["end_reason"],
+        }
     return {}
 
 

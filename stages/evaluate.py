@@ -121,8 +121,9 @@ def process(work: WorkItem, ctx: ItemContext) -> Item:
     detection = detect_grasp(tsdf, weight, origin, voxel, scorer, gripper, DetectParams(**p["detect"]))
     timings |= detection.timings
     kept = [object_of[k] for k in scene["keys"]]
+    bvh: dict = {}  # the meshes' collision BVHs, shared by the metrics and the execution
     with timed(timings, "metrics"):
-        truth = TrueScene(scene["meshes"], scene["poses"])
+        truth = TrueScene(scene["meshes"], scene["poses"], bvh)
         attrs, datasets = _measure(truth, gripper, detection.grasp, kept, p)
     datasets |= {
         "object_ids": np.array(kept, dtype="S"),
@@ -144,7 +145,7 @@ def process(work: WorkItem, ctx: ItemContext) -> Item:
                     grasp.opening,
                     setup.params,
                     setup.protocol,
-                    TrueScene(scene["meshes"], settled.poses),
+                    TrueScene(scene["meshes"], settled.poses, bvh),
                     setup.gripper,
                 )
         execution = execution_record(settled, attempt, kept)

@@ -10,8 +10,9 @@ poses, the tray and the ground (`datagen.scene_labels.ground_mesh`), world frame
   a side hits nothing. The report gives its mean (the authors' code) and the share ≥
   ``as_threshold`` (the paper's text).
 - CFR: the gripper's part meshes, posed at the grasp with its opening, against the objects, the
-  tray and the ground (python-fcl, exact meshes, `datagen.approach.collides_fcl`). A grasp is
-  collision-free when it touches none; tray-exempt (the authors' rule) when it touches no object.
+  tray and the ground (python-fcl BVHs of the exact meshes, `datagen.approach.bvh_model`; an
+  object's BVH is built once, in its own frame, and posed). A grasp is collision-free when it
+  touches none; tray-exempt (the authors' rule) when it touches no object.
 """
 
 from __future__ import annotations
@@ -20,11 +21,12 @@ import functools
 from dataclasses import dataclass
 from typing import Any
 
+import fcl
 import numpy as np
 import open3d as o3d
 import trimesh
 
-from datagen.approach import collides_fcl
+from datagen.approach import bvh_model
 from datagen.evaluation.detect import section_defaults
 from datagen.gripper import Gripper
 from datagen.scene_labels import ground_mesh
@@ -47,23 +49,49 @@ class MetricParams:
 
 
 @functools.cache
-def _fixtures() -> dict[str, trimesh.Trimesh]:
-    return {"tray": tray_mesh(), "ground": ground_mesh()}
+def _fixtures() -> dict[str, fcl.CollisionObject]:
+    return {
+        name: _fcl_object(bvh_model(m.vertices, m.faces))
+        for name, m in (("tray", tray_mesh()), ("ground", ground_mesh()))
+    }
+
+
+def _fcl_object(model: fcl.BVHModel, pose: np.ndarray | None = None) -> fcl.CollisionObject:
+    pose = np.eye(4) if pose is None else pose
+    return fcl.CollisionObject(model, fcl.Transform(pose[:3, :3], pose[:3, 3]))
 
 
 class TrueScene:
-    """The ground truth of a scene: object meshes [K] (object frame) at poses [K,4,4] object → world."""
+    """The ground truth of a scene: object meshes [K] (object frame) at poses [K,4,4] object → world.
 
-    def __init__(self, meshes: list[trimesh.Trimesh], poses: np.ndarray):
-        self.posed = [mesh.copy().apply_transform(pose) for mesh, pose in zip(meshes, poses, strict=True)]
+    `bvh`: a cache of the objects' python-fcl BVHs (object frame) by ``id`` of their mesh, which
+    a caller may share between the scenes of the same meshes at other poses (the attempts of a
+    clutter-removal round); the meshes must outlive it.
+    """
+
+    def __init__(
+        self, meshes: list[trimesh.Trimesh], poses: np.ndarray, bvh: dict[int, fcl.BVHModel] | None = None
+    ):
+        self.meshes = list(meshes)
+        self.poses = np.asarray(poses, np.float64).reshape(-1, 4, 4)
+        self.posed = [
+            mesh.copy().apply_transform(pose) for mesh, pose in zip(meshes, self.poses, strict=True)
+        ]
         self.bounds = np.array([m.bounds for m in self.posed]).reshape(-1, 2, 3)  # world boxes
-        self._rays = o3d.t.geometry.RaycastingScene()
-        for posed in self.posed:
-            self._rays.add_triangles(
-                o3d.core.Tensor(np.asarray(posed.vertices, np.float32)),
-                o3d.core.Tensor(np.asarray(posed.faces, np.uint32)),
-            )
         self.num_objects = len(meshes)
+        self._bvh = {} if bvh is None else bvh
+
+    def _raycaster(self, objects: np.ndarray) -> o3d.t.geometry.RaycastingScene:
+        """An Open3D ray-casting scene of the posed `objects` (indices; geometry id j is objects[j]):
+        the queries below need only the objects that can answer them, and building the scene
+        (its BVH) is what costs."""
+        scene = o3d.t.geometry.RaycastingScene()
+        for k in objects:
+            scene.add_triangles(
+                o3d.core.Tensor(np.asarray(self.posed[k].vertices, np.float32)),
+                o3d.core.Tensor(np.asarray(self.posed[k].faces, np.uint32)),
+            )
+        return scene
 
     def antipodal(self, pose: np.ndarray, opening: float, params: MetricParams) -> dict[str, Any]:
         """AS of the grasp frame `pose` [4,4] at `opening` (m): {"as", "contacts" [2,3] (NaN where a
@@ -74,14 +102,18 @@ class TrueScene:
         rays = np.c_[start, -side[:, None] * y].astype(np.float32)
         contacts = np.full((2, 3), np.nan)
         hit_object = np.full(2, -1)
-        if self.num_objects == 0:
+        # a hit within as_max_distance lies on an object whose box meets the rays' segments' box
+        ends = np.concatenate([start, start - side[:, None] * params.as_max_distance * y])
+        lo, hi = ends.min(axis=0) - 1e-6, ends.max(axis=0) + 1e-6
+        near = np.flatnonzero(np.all((self.bounds[:, 0] <= hi) & (self.bounds[:, 1] >= lo), axis=1))
+        if not len(near):
             return {"as": 0.0, "contacts": contacts, "objects": hit_object}
-        hit = self._rays.cast_rays(o3d.core.Tensor(rays), nthreads=1)
+        hit = self._raycaster(near).cast_rays(o3d.core.Tensor(rays), nthreads=1)
         t = hit["t_hit"].numpy().astype(np.float64)
         normals = hit["primitive_normals"].numpy().astype(np.float64)
         ok = np.isfinite(t) & (t <= params.as_max_distance)
         contacts[ok] = start[ok] - (side[ok, None] * t[ok, None]) * y
-        hit_object[ok] = hit["geometry_ids"].numpy()[ok]
+        hit_object[ok] = near[hit["geometry_ids"].numpy()[ok]]
         value = float(np.prod(np.abs(normals @ y))) if ok.all() else 0.0
         return {"as": value, "contacts": contacts, "objects": hit_object}
 
@@ -89,25 +121,43 @@ class TrueScene:
         """(index of the object whose surface is nearest to `point` [3], distance m); (-1, inf) if none."""
         if self.num_objects == 0:
             return -1, float("inf")
-        query = o3d.core.Tensor(np.asarray(point, np.float32).reshape(1, 3))
-        found = self._rays.compute_closest_points(query, nthreads=1)
+        point = np.asarray(point, np.float64)
+        # an object's surface lies in its box: no nearer than the box, no farther than its far corner
+        below = np.linalg.norm(
+            np.maximum(np.maximum(self.bounds[:, 0] - point, point - self.bounds[:, 1]), 0), axis=1
+        )
+        above = np.linalg.norm(
+            np.maximum(np.abs(self.bounds[:, 0] - point), np.abs(self.bounds[:, 1] - point)), axis=1
+        )
+        near = np.flatnonzero(below <= above.min() + 1e-6)
+        query = o3d.core.Tensor(point.astype(np.float32).reshape(1, 3))
+        found = self._raycaster(near).compute_closest_points(query, nthreads=1)
         nearest = found["points"].numpy()[0].astype(np.float64)
-        return int(found["geometry_ids"].numpy()[0]), float(np.linalg.norm(nearest - point))
+        return int(near[found["geometry_ids"].numpy()[0]]), float(np.linalg.norm(nearest - point))
 
     def collisions(self, gripper: Gripper, pose: np.ndarray, opening: float) -> dict[str, bool]:
         """Whether the gripper at grasp frame `pose` [4,4] and `opening` (m) touches the objects,
         the tray, the ground."""
-        frames, openings = pose[None], np.array([opening])
+        placed = [(m, pose @ p) for m, p in gripper.collision_meshes(opening)]
+        parts = [_fcl_object(self._model(m), p) for m, p in placed]
         # only the objects whose bounding box meets the gripper's: the others cannot touch it
-        corners = [
-            trimesh.transform_points(m.vertices, pose @ p) for m, p in gripper.collision_meshes(opening)
-        ]
-        lo, hi = np.concatenate(corners).min(axis=0), np.concatenate(corners).max(axis=0)
-        near = np.all((self.bounds[:, 0] <= hi) & (self.bounds[:, 1] >= lo), axis=1)
-        out = {"objects": False}
-        if near.any():
-            objects = trimesh.util.concatenate([m for m, ok in zip(self.posed, near, strict=True) if ok])
-            out["objects"] = bool(collides_fcl(gripper, objects.vertices, objects.faces, frames, openings)[0])
-        for name, mesh in _fixtures().items():
-            out[name] = bool(collides_fcl(gripper, mesh.vertices, mesh.faces, frames, openings)[0])
+        corners = np.concatenate([trimesh.transform_points(m.vertices, p) for m, p in placed])
+        lo, hi = corners.min(axis=0), corners.max(axis=0)
+        near = np.flatnonzero(np.all((self.bounds[:, 0] <= hi) & (self.bounds[:, 1] >= lo), axis=1))
+        objects = [_fcl_object(self._model(self.meshes[k]), self.poses[k]) for k in near]
+        out = {"objects": _touch(parts, objects)}
+        for name, fixture in _fixtures().items():
+            out[name] = _touch(parts, [fixture])
         return out
+
+    def _model(self, mesh: trimesh.Trimesh) -> fcl.BVHModel:
+        """The BVH of `mesh` (its frame), built once per mesh."""
+        key = id(mesh)
+        if key not in self._bvh:
+            self._bvh[key] = bvh_model(mesh.vertices, mesh.faces)
+        return self._bvh[key]
+
+
+def _touch(parts: list[fcl.CollisionObject], others: list[fcl.CollisionObject]) -> bool:
+    request = fcl.CollisionRequest()
+    return any(fcl.collide(a, b, request, fcl.CollisionResult()) for a in parts for b in others)
