@@ -102,6 +102,7 @@ class ExecuteParams:
     settle_window: float = _DEFAULT["settle_window"]
     settle_speed: float = _DEFAULT["settle_speed"]
     settle_angular: float = _DEFAULT["settle_angular"]
+    depenetrate_time: float = _DEFAULT["depenetrate_time"]
 
 
 @dataclass(frozen=True)
@@ -136,7 +137,8 @@ def _gripper(name: str) -> tuple[Gripper, HandSpec]:
 class Settled:
     """A scene model whose objects have settled (`settle_scene`): the model reset to them at rest
     at their `poses` [K,4,4] (object → world), how long it took (s), whether they came to rest,
-    and how far each moved from the poses it started from (m, rad)."""
+    and how far each moved from the poses it started from: `drift` of its centre of mass (m),
+    `turn` (rad)."""
 
     scene: SceneModel
     poses: np.ndarray
@@ -184,13 +186,15 @@ def settle_scene(
     timings = {} if timings is None else timings
     scene = scene_at(objects, keys, poses, setup, timings)
     with timed(timings, "resettle"):
-        start = scene.poses()
-        time, rest = settle(scene, p.settle_max_time, p.settle_window, p.settle_speed, p.settle_angular)
+        start, centres = scene.poses(), scene.centres()
+        time, rest = settle(
+            scene, p.settle_max_time, p.settle_window, p.settle_speed, p.settle_angular, p.depenetrate_time
+        )
         end = scene.poses()
+        drift = np.linalg.norm(scene.centres() - centres, axis=1)
         # restart at rest from the settled poses: what follows is a function of `end` alone (a
         # fresh model of the same objects set to `end` behaves the same), so it replays from them
         scene.set_poses(end)
-    drift = np.linalg.norm(end[:, :3, 3] - start[:, :3, 3], axis=1)
     return Settled(scene, end, time, rest, drift, rotation_angles(start[:, :3, :3], end[:, :3, :3]))
 
 
@@ -254,7 +258,8 @@ def _gripped(scene: SceneModel) -> np.ndarray:
 
 
 def _first_contact(scene: SceneModel) -> int | None:
-    """The owner code of something the hand touches now (the lowest), or None."""
+    """The owner code of what the hand touches now (an object's index before the tray and the
+    ground: the highest code), or None."""
     d = scene.data
     n = d.ncon
     if n == 0:

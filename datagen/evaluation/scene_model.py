@@ -229,26 +229,39 @@ def rotation_angles(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def settle(
-    scene: SceneModel, max_time: float, window: float, speed: float, angular: float
+    scene: SceneModel,
+    max_time: float,
+    window: float,
+    speed: float,
+    angular: float,
+    depenetrate: float = 0.0,
 ) -> tuple[float, bool]:
     """Step (hand parked, fingers still) until every object is at rest: over the last `window` s
     its centre of mass moved slower than `speed` (m/s) and it turned slower than `angular` (rad/s),
-    displacement / window, so contact jitter does not count; or until `max_time` s. Returns
-    (simulated s, at rest). Raises `ItemError` when the simulation diverges."""
+    displacement / window, so contact jitter does not count; or until `max_time` s. The first
+    `depenetrate` s are quasi-static (velocities zeroed after each step): objects that start
+    inside the floor or one another are pushed apart without gathering speed, where MuJoCo's stiff
+    contacts would launch them. Returns (simulated s, at rest). Raises `ItemError` when the
+    simulation diverges."""
     m, d = scene.model, scene.data
-    steps = max(1, int(round(window / m.opt.timestep)))
-    before = scene.poses()
-    elapsed = 0.0
+    dt = m.opt.timestep
+    quasi = int(round(depenetrate / dt))
+    for _ in range(quasi):
+        mujoco.mj_step(m, d)
+        d.qvel[:] = 0.0
+    steps = max(1, int(round(window / dt)))
+    before, turned_from = scene.centres(), scene.poses()[:, :3, :3]
+    elapsed = quasi * dt
     while True:
         for _ in range(steps):
             mujoco.mj_step(m, d)
-        elapsed += steps * m.opt.timestep
+        elapsed += steps * dt
         if not np.isfinite(d.qpos).all():
             raise ItemError(f"scene model diverged while settling, after {elapsed:.2f} s")
-        now = scene.poses()
-        moved = np.linalg.norm(now[:, :3, 3] - before[:, :3, 3], axis=1)
-        turned = rotation_angles(now[:, :3, :3], before[:, :3, :3])
+        now, rotation = scene.centres(), scene.poses()[:, :3, :3]
+        moved = np.linalg.norm(now - before, axis=1)
+        turned = rotation_angles(rotation, turned_from)
         rest = bool(np.all(moved <= speed * window) and np.all(turned <= angular * window))
         if rest or elapsed >= max_time - 1e-9:
             return elapsed, rest
-        before = now
+        before, turned_from = now, rotation
