@@ -28,10 +28,9 @@ import json
 from typing import Any
 
 import numpy as np
-from datagen.stages.evaluate import cell_objects, scene_params
+from datagen.stages.evaluate import cell_objects, cells, scene_params
 from datagen.stages.scenes import drop_scene, observe_scene
 
-from datagen.errors import ManifestError
 from datagen.evaluation.clutter import END_REASONS, FATES, RoundRules, clutter_round
 from datagen.evaluation.detect import Detection, DetectParams, detect_grasp
 from datagen.evaluation.execute import ATTEMPT_REASONS, ExecuteSetup
@@ -54,15 +53,11 @@ def round_key(object_set: str, clutter: int, index: int) -> str:
 
 def plan(manifest: dict[str, Any], upstream: dict[str, list[str]]) -> list[WorkItem]:
     """Rounds by object set, clutter level and round index, in the manifest's order."""
-    p, rounds = manifest["evaluate"], manifest[DOMAIN]["rounds_per_cell"]
-    items = []
-    for name in p["sets"]:
-        if not any(key.startswith(name + ".") for key in upstream["objects"]):
-            raise ManifestError(f"evaluation set {name!r} has no objects")
-        for level in p["clutter"]:
-            payload = {"set": name, "clutter": level}
-            items += [WorkItem(round_key(name, level, i), {**payload, "round": i}) for i in range(rounds)]
-    return items
+    return [
+        WorkItem(round_key(name, level, i), {"set": name, "clutter": level, "round": i})
+        for name, level in cells(manifest, upstream)
+        for i in range(manifest[DOMAIN]["rounds_per_cell"])
+    ]
 
 
 def process(work: WorkItem, ctx: ItemContext) -> Item:

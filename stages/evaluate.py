@@ -50,20 +50,23 @@ def attempt_key(object_set: str, clutter: int, scene: int) -> str:
     return f"{object_set}.n{clutter:02d}.{scene:05d}"
 
 
-def plan(manifest: dict[str, Any], upstream: dict[str, list[str]]) -> list[WorkItem]:
-    """Attempts by object set, clutter level and scene index, in the manifest's order."""
+def cells(manifest: dict[str, Any], upstream: dict[str, list[str]]) -> list[tuple[str, int]]:
+    """The (object set, clutter level) cells of an evaluation, in the manifest's order; a set
+    without planned objects is a ManifestError."""
     p = manifest["evaluate"]
-    items = []
     for name in p["sets"]:
         if not any(key.startswith(name + ".") for key in upstream["objects"]):
             raise ManifestError(f"evaluation set {name!r} has no objects")
-        for level in p["clutter"]:
-            payload = {"set": name, "clutter": level}
-            items += [
-                WorkItem(attempt_key(name, level, i), {**payload, "scene": i})
-                for i in range(p["scenes_per_cell"])
-            ]
-    return items
+    return [(name, level) for name in p["sets"] for level in p["clutter"]]
+
+
+def plan(manifest: dict[str, Any], upstream: dict[str, list[str]]) -> list[WorkItem]:
+    """Attempts by object set, clutter level and scene index, in the manifest's order."""
+    return [
+        WorkItem(attempt_key(name, level, i), {"set": name, "clutter": level, "scene": i})
+        for name, level in cells(manifest, upstream)
+        for i in range(manifest["evaluate"]["scenes_per_cell"])
+    ]
 
 
 def draw_objects(pool: int, count: int, rng: np.random.Generator, repeat: bool) -> np.ndarray:
