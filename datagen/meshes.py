@@ -753,7 +753,9 @@ def decomposition_fidelity(mesh: trimesh.Trimesh, parts: list[np.ndarray]) -> Fi
     the union's surface points (`FIDELITY_SAMPLES`) to the mesh (Open3D)."""
     import open3d as o3d
 
-    hulls = [h for h in (trimesh.convex.convex_hull(np.asarray(p, np.float64)) for p in parts) if h.is_volume]
+    hulls = [
+        h for h in (trimesh.convex.convex_hull(np.asarray(p, np.float64)) for p in parts) if h.is_volume
+    ]
     if not hulls:
         raise ValueError("decomposition_fidelity: no part with a volume")
     union = (
