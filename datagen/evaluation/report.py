@@ -172,7 +172,17 @@ def evaluation_summary(directory: Path) -> dict[str, Any]:
         "cells": cells,
         "rounds": _round_cells(p, rounds),
         "mean_seconds": {step: float(np.mean(v)) for step, v in sorted(steps.items())},
+        "round_seconds": _per_attempt(rounds),
     }
+
+
+def _per_attempt(rounds: list[dict[str, Any]]) -> dict[str, float]:
+    """Seconds per clutter-removal attempt of each phase, over all rounds."""
+    attempts = sum(r["attempts"] for r in rounds)
+    totals: Counter[str] = Counter()
+    for r in rounds:
+        totals.update(json.loads(r["timings"]))
+    return {step: seconds / attempts for step, seconds in sorted(totals.items())} if attempts else {}
 
 
 def _execution(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -344,12 +354,10 @@ def markdown(summaries: list[dict[str, Any]]) -> str:
                     f"| {c['set']} | {c['clutter']} | {c['rounds']} | {c['attempts']} | {c['objects']} | "
                     f"{rates} | {c['removed_by_hand']} | {c['left_tray']} | {ended} |"
                 )
-        seconds = summary["mean_seconds"]
-        if seconds:
-            lines += [
-                "",
-                "mean seconds per attempt: " + ", ".join(f"{k} {v:.3f}" for k, v in seconds.items()),
-            ]
+        for name, what in (("mean_seconds", "attempt"), ("round_seconds", "clutter-removal attempt")):
+            if summary[name]:
+                steps = ", ".join(f"{k} {v:.3f}" for k, v in summary[name].items())
+                lines += ["", f"mean seconds per {what}: {steps}"]
     return "\n".join(lines) + "\n"
 
 
