@@ -245,6 +245,12 @@ def bench_train(directory: str = "data/quickstart") -> str:
     return run(directory)
 
 
+def bench_gsr() -> str:
+    from datagen.evaluation.bench_gsr import format_benchmark, run_benchmark
+
+    return format_benchmark(run_benchmark())
+
+
 BENCHES = {
     "objects": bench_objects,
     "analyze": bench_analyze,
@@ -253,6 +259,7 @@ BENCHES = {
     "loader": bench_loader,
     "detect": bench_detect,
     "train": bench_train,
+    "gsr": bench_gsr,
 }
 
 
