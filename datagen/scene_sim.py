@@ -106,13 +106,22 @@ def body_frame(obj: dict) -> tuple[np.ndarray, np.ndarray]:
     return T, np.maximum(moments, 1e-12)
 
 
-def _write_hull_obj(path: str, points: np.ndarray) -> None:
-    """One convex part as an .obj (its hull's triangles), the only way PyBullet takes compounds."""
-    hull = ConvexHull(points)
-    lines = [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in points[hull.vertices]]
-    remap = np.full(len(points), -1, dtype=np.int64)
-    remap[hull.vertices] = np.arange(len(hull.vertices))
-    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in remap[hull.simplices]]
+def _write_hulls_obj(path: str, parts: list[np.ndarray]) -> None:
+    """Convex parts as one .obj, an object ("o") per part with its hull's triangles.
+
+    PyBullet makes a compound of one convex hull per object of a mesh file, with no limit on their
+    number; `createCollisionShapeArray` keeps only its first 16 children (MAX_COMPOUND_COLLISION_SHAPES)
+    and silently drops the rest, which let objects of more parts sink through the tray.
+    """
+    lines, offset = [], 1
+    for k, points in enumerate(parts):
+        hull = ConvexHull(points)
+        remap = np.full(len(points), -1, dtype=np.int64)
+        remap[hull.vertices] = np.arange(len(hull.vertices)) + offset
+        lines.append(f"o part{k}")
+        lines += [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in points[hull.vertices]]
+        lines += [f"f {a} {b} {c}" for a, b, c in remap[hull.simplices]]
+        offset += len(hull.vertices)
     with open(path, "w") as f:
         f.write("\n".join(lines) + "\n")
 
@@ -161,15 +170,9 @@ def _collision_shape(
     parts = [_hull_points(np.einsum("nj,ji->ni", p - c, R), max_hull_vertices) for p in parts]
     if len(parts) == 1:
         return pb.createCollisionShape(pb.GEOM_MESH, vertices=parts[0].tolist(), physicsClientId=cid)
-    # createCollisionShapeArray takes meshes only from files.
-    files = []
-    for k, p in enumerate(parts):
-        path = os.path.join(workdir, f"o{index}_p{k}.obj")
-        _write_hull_obj(path, p)
-        files.append(path)
-    return pb.createCollisionShapeArray(
-        shapeTypes=[pb.GEOM_MESH] * len(files), fileNames=files, physicsClientId=cid
-    )
+    path = os.path.join(workdir, f"object{index}.obj")
+    _write_hulls_obj(path, parts)
+    return pb.createCollisionShape(pb.GEOM_MESH, fileName=path, physicsClientId=cid)
 
 
 def _random_quaternion(rng: np.random.Generator) -> np.ndarray:

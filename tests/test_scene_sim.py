@@ -122,3 +122,28 @@ def test_objects_that_leave_the_tray_are_removed():
     assert sorted(res["keys"] + res["removed"]) == sorted(o["key"] for o in objs)
     for pose in res["poses"]:
         assert inside_tray(pose[:3, 3])
+
+
+def test_an_object_of_many_convex_parts_rests_on_all_of_them():
+    """A 6 × 6 × 4.8 cm block as 24 slabs of 2 mm, listed top to bottom: PyBullet's compound array
+    keeps only 16 children, which would drop the bottom 16 mm and sink the block through the floor."""
+    block = trimesh.creation.box(extents=[0.06, 0.06, 0.048])
+    slabs = [
+        trimesh.creation.box(
+            extents=[0.06, 0.06, 0.002], transform=trimesh.transformations.translation_matrix([0, 0, z])
+        )
+        for z in 0.023 - 0.002 * np.arange(24)
+    ]
+    obj = {
+        "key": "slabs",
+        "vertices": block.vertices.astype(np.float32),
+        "faces": block.faces.astype(np.int32),
+        "parts": [s.vertices for s in slabs],
+        "primitive": None,
+        "mass": DENSITY * block.volume,
+        "friction": 1.0,
+    }
+    res = drop_objects([obj], np.random.default_rng(3), settle={"drop_xy": 0.03})
+    assert res["keys"] == ["slabs"]
+    lowest = _world_vertices(obj, res["poses"][0])[:, 2].min()
+    assert lowest > FLOOR_Z - 1e-3, lowest  # resting on the floor, not 16 mm into it
