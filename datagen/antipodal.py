@@ -1,4 +1,4 @@
-"""Contact pairs on a single mesh and their antipodal scores (paper §4, DESIGN §6.2).
+"""Contact pairs on a single mesh and their antipodal scores (paper §4, docs/design.md §6.2).
 
 All inputs and outputs are in the object frame, metres. A pair is (p1, p2): p1 a mesh vertex, p2
 the first surface hit of the ray from p1 along -n1 (the inward normal); g = (p2 - p1)/w, w = |p2 - p1|.

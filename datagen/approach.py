@@ -1,6 +1,6 @@
 """Approach vectors of a contact pair and the mask of approaches that leave the open gripper free.
 
-Conventions (DESIGN §3): g = (p2 - p1)/|p2 - p1|; approach k of A is `approach0` rotated about g
+Conventions (docs/design.md §3): g = (p2 - p1)/|p2 - p1|; approach k of A is `approach0` rotated about g
 by θ_k = 2πk/A (right-hand rule), a_k = cos θ_k·a0 + sin θ_k·(g × a0); the gripper at approach k
 sits in the grasp frame [g × a_k, g, a_k] with origin e = (p1 + p2)/2, open at
 `gripper.opening(w)`. Units: metres, radians.

@@ -21,7 +21,7 @@ from datagen.objectsets import build_object, enumerate_set, object_defaults
 
 __all__ = ["format_fidelity", "run_fidelity"]
 
-#: Targets of the decomposition (DESIGN: "hugs the analysis mesh").
+#: Targets of the decomposition (docs/design.md §6.1: parts that hug the analysis mesh).
 TARGETS = {"phantom": 0.05, "p90": 5e-4, "coverage": 0.95}
 
 

@@ -1,4 +1,4 @@
-"""Cameras, depth rendering and the depth-sensor noise model of the scenes (DESIGN.md §6.4).
+"""Cameras, depth rendering and the depth-sensor noise model of the scenes (docs/design.md §6.4).
 
 Conventions
 -----------

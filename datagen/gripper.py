@@ -1,6 +1,6 @@
 """Parallel-jaw gripper model, defined as data (one JSON file per gripper in `datagen/grippers/`).
 
-Frames (DESIGN §3, paper Eq. 1), all in metres; poses are 4×4 float64 homogeneous matrices:
+Frames (docs/design.md §3, paper Eq. 1), all in metres; poses are 4×4 float64 homogeneous matrices:
 
 - Grasp frame: for contacts p1, p2 the closing axis g = (p2 - p1)/|p2 - p1| is y, the approach a
   (⊥ g, pointing from the hand towards the object) is z, x = g × a; the origin e = (p1 + p2)/2 is

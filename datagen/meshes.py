@@ -829,7 +829,7 @@ def object_record(
     family: str = "",
     axis_scale: tuple[float, float, float] = (1.0, 1.0, 1.0),
 ) -> dict:
-    """One objects-shard item (DESIGN §4.3): ``{"datasets": {name: array}, "attrs": {name: value}}``.
+    """One objects-shard item (docs/design.md §4.3): ``{"datasets": {name: array}, "attrs": {name: value}}``.
 
     Datasets (object frame, m): ``vertices [V,3] f4``, ``faces [F,3] i4``, ``vertex_normals [V,3]
     f4`` (unit, outward), ``convex_parts/vertices [P,3] f4``, ``convex_parts/offsets [K+1] i8``.

@@ -1,4 +1,4 @@
-"""MuJoCo models for grasp trials (DESIGN.md §6.3), built programmatically with `mujoco.MjSpec`.
+"""MuJoCo models for grasp trials (docs/design.md §6.3), built programmatically with `mujoco.MjSpec`.
 
 One model serves every trial of one object. Its world frame is the *gripper frame at the start of
 a trial* (paper Eq. 1: origin e = fingertip centre, y = closing axis g, z = approach a, x = g × a);

@@ -1,4 +1,4 @@
-"""Pregrasp check of grasp trials against the object's exact mesh (DESIGN.md §6.3).
+"""Pregrasp check of grasp trials against the object's exact mesh (docs/design.md §6.3).
 
 The grasp analysis judged each approach against the real mesh; the trial must not re-judge it
 against the approximate convex parts the dynamics use (a part's phantom layer over the surface

@@ -1,4 +1,4 @@
-"""Contact labels moved into a scene (paper §4 "Scene construction", DESIGN.md §6.4).
+"""Contact labels moved into a scene (paper §4 "Scene construction", docs/design.md §6.4).
 
 Each object's pairs are moved to the world by its pose. Physics validity belongs to the pair (the
 outcomes of its tried approaches, combined by a rule), because in free space only the fingers

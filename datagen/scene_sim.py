@@ -1,4 +1,4 @@
-"""Clutter by simulation (DESIGN.md §6.4, paper §4 "Scene construction"): drop objects into the tray.
+"""Clutter by simulation (docs/design.md §6.4, paper §4 "Scene construction"): drop objects into the tray.
 
 PyBullet in DIRECT mode, one private client per call, a fixed time step, and every random number
 from the caller's `numpy.random.Generator`: the same inputs and generator state give bit-identical

@@ -1,4 +1,4 @@
-"""Per-item random generators (DESIGN.md §3): never the global RNG.
+"""Per-item random generators (docs/design.md §3): never the global RNG.
 
 Each work item draws from SeedSequence(dataset seed, stage name, item key), so its draws do not
 depend on the worker count, the order work runs in, or how often the run was interrupted.

@@ -3,7 +3,7 @@
 A shard holds many items of one stage under `/<group>/<item_key>/`. An item is a mapping
 `{"datasets": {name: ndarray}, "attrs": {name: value}}`; a dataset name may contain "/" to nest
 groups (`convex_parts/vertices`). Files are written under a temporary name, flushed, closed and
-renamed, so a file under its final name is complete (DESIGN.md §4.2).
+renamed, so a file under its final name is complete (docs/design.md §4.2).
 
 An attribute named `timings` (wall-clock seconds a run measured, e.g. of each detection step) is
 a measurement, not content: the content hash leaves it out, so the same work gives the same hash

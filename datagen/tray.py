@@ -1,4 +1,4 @@
-"""The scene tray (DESIGN.md §6.4): a square base with four walls inclined 45° outward.
+"""The scene tray (docs/design.md §6.4): a square base with four walls inclined 45° outward.
 
 World frame: z up, tray centred on the z axis, metres. The base is the slab
 x, y ∈ [-0.192, 0.192], z ∈ [0, 0.01], so the floor (the base's top face) lies at

@@ -1,4 +1,4 @@
-"""Grasp trials in MuJoCo, batched with `mujoco.rollout` (DESIGN.md §6.3).
+"""Grasp trials in MuJoCo, batched with `mujoco.rollout` (docs/design.md §6.3).
 
 A trial of grasp (p1, p2, a) on one object, all in the object frame (metres):
 

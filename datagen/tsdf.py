@@ -1,4 +1,4 @@
-"""Multi-view TSDF fusion of the scene depth images (DESIGN.md §6.4, paper §4 and §5.2).
+"""Multi-view TSDF fusion of the scene depth images (docs/design.md §6.4, paper §4 and §5.2).
 
 Volume (world frame, m): x, y ∈ [-0.192, 0.192], z ∈ [0.009, 0.297], voxel 3 mm → 128 × 128 × 96,
 stored as arrays indexed [i, j, k] along x, y, z.
@@ -193,7 +193,7 @@ def observed_surface(
 ) -> np.ndarray:
     """Whether world points [N,3] lie on observed surface of one snapshot [X,Y,Z]: bool [N].
 
-    The visibility rule proposed for scene labels (DESIGN §6.4 "visible ... when both contacts lie
+    The visibility rule proposed for scene labels (docs/design.md §6.4 "visible ... when both contacts lie
     on observed surface"; paper §4 drops contacts whose signed distance exceeds a threshold):
     a point is on observed surface when it is inside the volume, all 8 voxels its trilinear
     sample reads have weight > 0 (so no unobserved value leaks in), and |tsdf| ≤ ``thresh``

@@ -1,4 +1,4 @@
-"""analyze stage (paper §4, DESIGN.md §6.2): antipodal contact pairs and free approaches per object."""
+"""analyze stage (paper §4, docs/design.md §6.2): antipodal contact pairs and free approaches per object."""
 
 from __future__ import annotations
 

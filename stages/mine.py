@@ -1,4 +1,4 @@
-"""mine stage (paper §4 negatives, DESIGN.md §6.5): self-contained training samples per snapshot.
+"""mine stage (paper §4 negatives, docs/design.md §6.5): self-contained training samples per snapshot.
 
 One item per (scene, snapshot), from the pairs visible in that snapshot: positives (pattern 0);
 pattern 1, pairs that failed in physics; pattern 2, pairs valid in physics whose every approach

@@ -1,4 +1,4 @@
-"""objects stage (DESIGN.md §6.1): object sets → analysis meshes, convex parts, physical properties."""
+"""objects stage (docs/design.md §6.1): object sets → analysis meshes, convex parts, physical properties."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""scenes stage (paper §4 "Scene construction", §5.2; DESIGN.md §6.4): cluttered trays with labels.
+"""scenes stage (paper §4 "Scene construction", §5.2; docs/design.md §6.4): cluttered trays with labels.
 
 Per scene: draw objects, drop them into the tray in PyBullet, render T depth views (exact ray
 casting of the same meshes, which agrees with PyBullet's renderer), add Kinect-style noise,

@@ -1,4 +1,4 @@
-"""validate stage (paper §4 "Label validation", DESIGN.md §6.3): MuJoCo grasp trials per object.
+"""validate stage (paper §4 "Label validation", docs/design.md §6.3): MuJoCo grasp trials per object.
 
 Which (pair, approach) to try is a policy of the manifest: every analytic positive (or a uniform
 draw of `max_positives` of them) at up to K free approaches spread evenly around g, plus a

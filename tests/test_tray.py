@@ -1,4 +1,4 @@
-"""The scene tray (DESIGN §6.4): 0.384 × 0.384 × 0.01 base, walls inclined 45° rising 0.1 m."""
+"""The scene tray (docs/design.md §6.4): 0.384 × 0.384 × 0.01 base, walls inclined 45° rising 0.1 m."""
 
 from __future__ import annotations
 
