@@ -267,43 +267,54 @@ def render_depth_pybullet(
 # sensor noise and storage
 
 
-def _grazing_angle(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+def _grazing_angle(depth: np.ndarray, rays: np.ndarray) -> np.ndarray:
     """Angle (rad) between the view ray and the surface normal per pixel, from depth gradients.
 
-    Normals are the cross product of central differences of the back-projected points; pixels
-    with a missing neighbour count as grazing (π/2): they are silhouettes or lie next to holes.
+    `rays`: `pixel_rays` of the image [H,W,3]. Normals are the cross product of central
+    differences of the back-projected points; pixels with a missing neighbour count as grazing
+    (π/2): they are silhouettes or lie next to holes. Written out per component (the same
+    arithmetic as np.cross and np.linalg.norm, three times faster on [H,W,3]).
     """
-    H, W = depth.shape
-    P = pixel_rays(K, W, H) * depth[..., None]
+    P = rays * depth[..., None]
     # Edge-replicated padding: at the image border the central difference becomes one-sided.
     Pp = np.pad(P, ((1, 1), (1, 1), (0, 0)), mode="edge")
     vp = np.pad(depth > 0, 1, mode="edge")
     du = Pp[1:-1, 2:] - Pp[1:-1, :-2]
     dv = Pp[2:, 1:-1] - Pp[:-2, 1:-1]
     ok = vp[1:-1, 1:-1] & vp[1:-1, 2:] & vp[1:-1, :-2] & vp[2:, 1:-1] & vp[:-2, 1:-1]
-    n = np.cross(du, dv)
-    norms = np.linalg.norm(n, axis=-1) * np.linalg.norm(P, axis=-1)
-    cos = np.abs(np.sum(n * P, axis=-1)) / np.maximum(norms, 1e-12)
+    (a0, a1, a2), (b0, b1, b2), (p0, p1, p2) = (
+        np.moveaxis(du, -1, 0),
+        np.moveaxis(dv, -1, 0),
+        np.moveaxis(P, -1, 0),
+    )
+    n0, n1, n2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+    norms = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2) * np.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
+    cos = np.abs(n0 * p0 + n1 * p1 + n2 * p2) / np.maximum(norms, 1e-12)
     angle = np.arccos(np.clip(cos, 0.0, 1.0))
     return np.where(ok, angle, math.pi / 2)
 
 
-def _resample(depth: np.ndarray, du: np.ndarray, dv: np.ndarray, edge: float) -> np.ndarray:
+def _resample(
+    depth: np.ndarray, du: np.ndarray, dv: np.ndarray, edge: float, grid: tuple[np.ndarray, np.ndarray]
+) -> np.ndarray:
     """Depth read at (u + du, v + dv): bilinear, or the nearest pixel where the four neighbours
-    include a hole or span more than ``edge`` metres (no blending across silhouettes)."""
+    include a hole or span more than ``edge`` metres (no blending across silhouettes).
+    `grid`: the pixels' (v, u) coordinates [H,W] each (float64)."""
     H, W = depth.shape
-    v, u = np.meshgrid(np.arange(H, dtype=np.float64), np.arange(W, dtype=np.float64), indexing="ij")
+    v, u = grid
     us = np.clip(u + du, 0.0, W - 1.0)
     vs = np.clip(v + dv, 0.0, H - 1.0)
-    u0 = np.minimum(np.floor(us).astype(np.int64), W - 2)
-    v0 = np.minimum(np.floor(vs).astype(np.int64), H - 2)
+    u0 = np.minimum(us.astype(np.int64), W - 2)  # truncation is the floor of these non-negatives
+    v0 = np.minimum(vs.astype(np.int64), H - 2)
     a, b = us - u0, vs - v0
-    d00, d01 = depth[v0, u0], depth[v0, u0 + 1]
-    d10, d11 = depth[v0 + 1, u0], depth[v0 + 1, u0 + 1]
+    flat = depth.ravel()
+    i00 = v0 * W + u0
+    d00, d01, d10, d11 = flat[i00], flat[i00 + 1], flat[i00 + W], flat[i00 + W + 1]
     bil = (1 - b) * ((1 - a) * d00 + a * d01) + b * ((1 - a) * d10 + a * d11)
-    quad = np.stack([d00, d01, d10, d11])
-    smooth = (quad.min(axis=0) > 0) & (quad.max(axis=0) - quad.min(axis=0) <= edge)
-    nearest = depth[np.rint(vs).astype(np.int64), np.rint(us).astype(np.int64)]
+    lo = np.minimum(np.minimum(d00, d01), np.minimum(d10, d11))
+    hi = np.maximum(np.maximum(d00, d01), np.maximum(d10, d11))
+    smooth = (lo > 0) & (hi - lo <= edge)
+    nearest = flat[np.rint(vs).astype(np.int64) * W + np.rint(us).astype(np.int64)]
     return np.where(smooth, bil, nearest)
 
 
@@ -347,14 +358,17 @@ def kinect_noise(
     a, b, z0 = axial
     fb = float(K[1, 1]) * baseline  # disparity = fb / z, px
     out = np.empty(frames.shape, np.float32)
+    H, W = frames.shape[1:]
+    rays = pixel_rays(K, W, H)
+    grid = np.meshgrid(np.arange(H, dtype=np.float64), np.arange(W, dtype=np.float64), indexing="ij")
     for i, frame in enumerate(frames):
-        shifted = _resample(frame, offsets[0, i], offsets[1, i], edge)
+        shifted = _resample(frame, offsets[0, i], offsets[1, i], edge, grid)
         noisy = shifted + (a + b * (shifted - z0) ** 2) * noise[i]
         if disparity_step_px > 0:
             with np.errstate(divide="ignore"):  # no return (0) stays 0
                 steps = np.rint(fb / noisy / disparity_step_px)
                 noisy = np.where(steps > 0, fb / (steps * disparity_step_px), 0.0)
-        theta = np.degrees(_grazing_angle(frame, K))
+        theta = np.degrees(_grazing_angle(frame, rays))
         p_drop = 1.0 / (1.0 + np.exp(-(theta - grazing_deg) / grazing_soft_deg))
         keep = (shifted > 0) & (frame > 0) & (draw[i] >= p_drop) & (noisy > 0)
         out[i] = np.where(keep, noisy, 0.0)
