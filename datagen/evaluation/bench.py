@@ -30,31 +30,40 @@ limit = 24
 """
 
 
+def built_objects(text: str, directory: Path) -> tuple[dict[str, Any], Any, list[str]]:
+    """An evaluation manifest `text` resolved, its objects stage run into `directory`: (the
+    resolved manifest, an `Inputs` reading those objects, their keys), for the benchmarks."""
+    from datagen.evaluation.manifest import load_evaluation
+    from datagen.runner import run
+    from datagen.stage import Inputs
+
+    path = directory / "bench.toml"
+    path.write_text(text)
+    manifest = load_evaluation(path)
+    record = run(manifest, directory / "eval", stages=["objects"], progress=False)
+    locations = {"objects": {k: s["path"] for k, s in record.item_locations("objects").items()}}
+    inputs = Inputs(record.directory, locations, {"objects": ("datagen.objects", 1)})
+    return manifest, inputs, list(locations["objects"])
+
+
 def run_benchmark(clutter: tuple[int, ...] = (5, 10, 15, 20), repeat: int = 3) -> dict[str, Any]:
     """Per scene: its objects, candidate counts, step seconds (best of `repeat`), raw marching cubes."""
     from skimage.measure import marching_cubes
 
     import datagen.stages.evaluate as stage
     from datagen.evaluation.detect import STEPS, DetectParams, detect_grasp
-    from datagen.evaluation.manifest import load_evaluation
     from datagen.evaluation.scorers import AnalyticScorer
     from datagen.gripper import load_gripper
-    from datagen.runner import run
     from datagen.seeding import item_rng
-    from datagen.stage import Inputs, ItemContext
+    from datagen.stage import ItemContext
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "bench.toml"
-        path.write_text(_MANIFEST.format(clutter=list(clutter)))
-        manifest = load_evaluation(path)
-        record = run(manifest, Path(tmp) / "eval", stages=["objects"], progress=False)
-        locations = {"objects": {k: s["path"] for k, s in record.item_locations("objects").items()}}
-        inputs = Inputs(record.directory, locations, {"objects": ("datagen.objects", 1)})
+        manifest, inputs, keys = built_objects(_MANIFEST.format(clutter=list(clutter)), Path(tmp))
         p = manifest["evaluate"]
         gripper = load_gripper(p["gripper"])
         params = DetectParams(**p["detect"])
-        for work in stage.plan(manifest, {"objects": list(locations["objects"])}):
+        for work in stage.plan(manifest, {"objects": keys}):
             rng = item_rng(manifest["dataset"]["seed"], "evaluate", work.key)
             item = stage.process(work, ItemContext(p, manifest, rng, inputs))
             tsdf = item["datasets"]["tsdf"].astype(np.float32)

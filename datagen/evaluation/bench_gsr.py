@@ -45,32 +45,27 @@ def run_benchmark(clutter: tuple[int, ...] = (5, 20), scenes: int = 2) -> dict[s
     the raw mj_step seconds of the same model for that many steps."""
     import mujoco
 
+    from datagen.evaluation.bench import built_objects
     from datagen.evaluation.detect import DetectParams, detect_grasp
     from datagen.evaluation.execute import ExecuteSetup, execute_grasp, scene_at, settle_scene
-    from datagen.evaluation.manifest import load_evaluation
     from datagen.evaluation.metrics import MetricParams, TrueScene
     from datagen.evaluation.scorers import AnalyticScorer
     from datagen.physics import ObjectSpec
-    from datagen.runner import run
     from datagen.seeding import item_rng
-    from datagen.stage import Inputs, ItemContext
+    from datagen.stage import ItemContext
     from datagen.stages.evaluate import cell_objects, plan, scene_params
     from datagen.stages.scenes import drop_scene, observe_scene
     from datagen.timing import timed
 
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "bench.toml"
-        path.write_text(_MANIFEST.format(clutter=list(clutter), scenes=scenes))
-        manifest = load_evaluation(path)
-        record = run(manifest, Path(tmp) / "eval", stages=["objects"], progress=False)
-        locations = {"objects": {k: s["path"] for k, s in record.item_locations("objects").items()}}
-        inputs = Inputs(record.directory, locations, {"objects": ("datagen.objects", 1)})
+        text = _MANIFEST.format(clutter=list(clutter), scenes=scenes)
+        manifest, inputs, keys = built_objects(text, Path(tmp))
         p = manifest["evaluate"]
         view = scene_params(p["scene"])
         setup = ExecuteSetup.from_manifest(p["execute"], p["gripper"])
         seed = manifest["dataset"]["seed"]
-        for work in plan(manifest, {"objects": list(locations["objects"])}):
+        for work in plan(manifest, {"objects": keys}):
             ctx = ItemContext(p, manifest, item_rng(seed, "clutter", work.key), inputs)
             objects, object_of = cell_objects(work.payload["set"], work.payload["clutter"], ctx, True)
             dropped = drop_scene(objects, ctx.rng, view, {})
