@@ -124,9 +124,8 @@ def process(work: WorkItem, ctx: ItemContext) -> Item:
     detection = detect_grasp(tsdf, weight, origin, voxel, scorer, gripper, DetectParams(**p["detect"]))
     timings |= detection.timings
     kept = [object_of[k] for k in scene["keys"]]
-    bvh: dict = {}  # the meshes' collision BVHs, shared by the metrics and the execution
     with timed(timings, "metrics"):
-        truth = TrueScene(scene["meshes"], scene["poses"], bvh)
+        truth = TrueScene(scene["meshes"], scene["poses"])
         attrs, datasets = _measure(truth, gripper, detection.grasp, kept, p)
     datasets |= {
         "object_ids": np.array(kept, dtype="S"),
@@ -148,7 +147,7 @@ def process(work: WorkItem, ctx: ItemContext) -> Item:
                     grasp.opening,
                     setup.params,
                     setup.protocol,
-                    TrueScene(scene["meshes"], settled.poses, bvh),
+                    TrueScene(scene["meshes"], settled.poses),
                     setup.gripper,
                 )
         execution = execution_record(settled, attempt, kept)

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import trimesh
 from datagen.schemas import load_layout
 from datagen.stages.scenes import construct_scene
 
+from datagen.approach import collides_fcl
 from datagen.evaluation.detect import DetectParams, detect_grasp, gripper_points, tsdf_contact_pairs
 from datagen.evaluation.metrics import MetricParams, TrueScene
 from datagen.evaluation.scorers import AnalyticScorer, RandomScorer
@@ -110,6 +112,30 @@ def test_cfr_flags_palm_in_tray_and_finger_in_neighbour():
         for m, pose in GRIPPER.collision_meshes(opening)
     ]
     assert lowest[0] < FLOOR_Z < min(lowest[1:])  # the hand (part 0) is what enters the tray
+
+
+def test_cfr_objects_agrees_with_the_whole_mesh_bvh():
+    """The metric tests only the object triangles in a part's box; python-fcl on the whole mesh
+    (`collides_fcl`) must give the same answer, touching or not, for grasps all around a posed
+    torus (non-convex: fingers pass through its hole)."""
+    mesh = trimesh.creation.torus(0.035, 0.012, major_sections=48, minor_sections=24)
+    rng = np.random.default_rng(4)
+    pose = trimesh.transformations.random_rotation_matrix(rng.random(3))
+    pose[:3, 3] = [0.02, -0.01, FLOOR_Z + 0.06]
+    truth = TrueScene([mesh], pose[None])
+    frames, openings = [], []
+    for _ in range(120):
+        frame = trimesh.transformations.random_rotation_matrix(rng.random(3))
+        frame[:3, 3] = pose[:3, 3] + rng.uniform(-0.06, 0.06, 3)
+        frames.append(frame)
+        openings.append(rng.uniform(0.0, GRIPPER.max_opening))
+    ours = np.array(
+        [truth.collisions(GRIPPER, f, o)["objects"] for f, o in zip(frames, openings, strict=True)]
+    )
+    in_object = np.linalg.inv(pose) @ np.array(frames)
+    reference = collides_fcl(GRIPPER, mesh.vertices, mesh.faces, in_object, np.array(openings))
+    np.testing.assert_array_equal(ours, reference)
+    assert 20 < ours.sum() < 100  # both answers occur
 
 
 # --- detection on a fused box ---------------------------------------------------------------------

@@ -133,13 +133,12 @@ def attempt_at(
     metrics: MetricParams,
     scene: SceneModel | None = None,
     timings: dict[str, float] | None = None,
-    bvh: dict | None = None,
 ) -> tuple[dict[str, Any], int] | None:
     """Attempt k on the objects `there` (indices into the round's objects) at `poses[there]`, at
     rest: observe, detect, measure, execute. `scene`: their model at those poses (built here when
-    None); `bvh`: the round's cache of the meshes' collision BVHs (`TrueScene`). Returns None
-    when no grasp is found, else (the attempt's row, `_attempt_columns` names, object indices of
-    the round; the object it targeted); the scene is left where it ended."""
+    None). Returns None when no grasp is found, else (the attempt's row, `_attempt_columns`
+    names, object indices of the round; the object it targeted); the scene is left where it
+    ended."""
     timings = {} if timings is None else timings
     here = [meshes[i] for i in there]
     if scene is None:
@@ -149,7 +148,7 @@ def attempt_at(
     if grasp is None:
         return None
     with timed(timings, "metrics"):
-        truth = TrueScene(here, poses[there], bvh)
+        truth = TrueScene(here, poses[there])
         antipodal = truth.antipodal(grasp.pose, grasp.opening, metrics)
         hit = truth.collisions(setup.gripper, grasp.pose, grasp.opening)
         target = int(there[truth.nearest_object(grasp.pose[:3, 3])[0]])
@@ -242,7 +241,6 @@ def clutter_round(
     drift, turn, resettle_time = np.full(num, np.nan), np.full(num, np.nan), np.nan
     streak_target, streak = -1, 0
     end, done = "max_attempts", 0
-    bvh: dict = {}  # the meshes' collision BVHs, built once per round
     for k in range(cap):
         present = np.flatnonzero(fate == 0)
         if not len(present):
@@ -268,7 +266,7 @@ def clutter_round(
             )
         cols["start_poses"][k, in_tray] = state[in_tray]
         step = attempt_at(
-            k, in_tray, objects, keys, meshes, state, observe, detect, setup, metrics, scene, timings, bvh
+            k, in_tray, objects, keys, meshes, state, observe, detect, setup, metrics, scene, timings
         )
         if step is None:
             end = "no_grasp"

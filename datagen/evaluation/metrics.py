@@ -10,9 +10,11 @@ poses, the tray and the ground (`datagen.scene_labels.ground_mesh`), world frame
   a side hits nothing. The report gives its mean (the authors' code) and the share ≥
   ``as_threshold`` (the paper's text).
 - CFR: the gripper's part meshes, posed at the grasp with its opening, against the objects, the
-  tray and the ground (python-fcl BVHs of the exact meshes, `datagen.approach.bvh_model`; an
-  object's BVH is built once, in its own frame, and posed). A grasp is collision-free when it
-  touches none; tray-exempt (the authors' rule) when it touches no object.
+  tray and the ground (python-fcl BVHs of the exact meshes, `datagen.approach.bvh_model`). An
+  object is tested only with the triangles whose bounding box, in a part's frame, meets that
+  part's: no other triangle can touch it, and a BVH of a few triangles costs nothing where one of
+  a whole 40k-triangle mesh costs 60 ms. A grasp is collision-free when it touches none;
+  tray-exempt (the authors' rule) when it touches no object.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ __all__ = ["MetricParams", "TrueScene"]
 
 
 _DEFAULT = section_defaults("metrics", "eval-manifest")
+_MARGIN = 1e-6  # m: a part's box grows by this, so a triangle that only grazes it stays tested
 
 
 @dataclass(frozen=True)
@@ -62,16 +65,9 @@ def _fcl_object(model: fcl.BVHModel, pose: np.ndarray | None = None) -> fcl.Coll
 
 
 class TrueScene:
-    """The ground truth of a scene: object meshes [K] (object frame) at poses [K,4,4] object → world.
+    """The ground truth of a scene: object meshes [K] (object frame) at poses [K,4,4] object → world."""
 
-    `bvh`: a cache of the objects' python-fcl BVHs (object frame) by ``id`` of their mesh, which
-    a caller may share between the scenes of the same meshes at other poses (the attempts of a
-    clutter-removal round); the meshes must outlive it.
-    """
-
-    def __init__(
-        self, meshes: list[trimesh.Trimesh], poses: np.ndarray, bvh: dict[int, fcl.BVHModel] | None = None
-    ):
+    def __init__(self, meshes: list[trimesh.Trimesh], poses: np.ndarray):
         self.meshes = list(meshes)
         self.poses = np.asarray(poses, np.float64).reshape(-1, 4, 4)
         self.posed = [
@@ -79,7 +75,6 @@ class TrueScene:
         ]
         self.bounds = np.array([m.bounds for m in self.posed]).reshape(-1, 2, 3)  # world boxes
         self.num_objects = len(meshes)
-        self._bvh = {} if bvh is None else bvh
 
     def _raycaster(self, objects: np.ndarray) -> o3d.t.geometry.RaycastingScene:
         """An Open3D ray-casting scene of the posed `objects` (indices; geometry id j is objects[j]):
@@ -139,23 +134,39 @@ class TrueScene:
         """Whether the gripper at grasp frame `pose` [4,4] and `opening` (m) touches the objects,
         the tray, the ground."""
         placed = [(m, pose @ p) for m, p in gripper.collision_meshes(opening)]
-        parts = [_fcl_object(self._model(m), p) for m, p in placed]
+        parts = [_fcl_object(bvh_model(m.vertices, m.faces), p) for m, p in placed]
         # only the objects whose bounding box meets the gripper's: the others cannot touch it
         corners = np.concatenate([trimesh.transform_points(m.vertices, p) for m, p in placed])
         lo, hi = corners.min(axis=0), corners.max(axis=0)
         near = np.flatnonzero(np.all((self.bounds[:, 0] <= hi) & (self.bounds[:, 1] >= lo), axis=1))
-        objects = [_fcl_object(self._model(self.meshes[k]), self.poses[k]) for k in near]
-        out = {"objects": _touch(parts, objects)}
+        out = {"objects": any(self._touches(k, placed, parts) for k in near)}
         for name, fixture in _fixtures().items():
             out[name] = _touch(parts, [fixture])
         return out
 
-    def _model(self, mesh: trimesh.Trimesh) -> fcl.BVHModel:
-        """The BVH of `mesh` (its frame), built once per mesh."""
-        key = id(mesh)
-        if key not in self._bvh:
-            self._bvh[key] = bvh_model(mesh.vertices, mesh.faces)
-        return self._bvh[key]
+    def _touches(
+        self, k: int, placed: list[tuple[trimesh.Trimesh, np.ndarray]], parts: list[fcl.CollisionObject]
+    ) -> bool:
+        """Whether object k touches a gripper part (`placed`: part mesh and world pose; `parts`: their
+        fcl objects), tested on the object triangles whose box meets a part's."""
+        vertices, faces = self.posed[k].vertices, self.posed[k].faces  # world
+        for (mesh, part_pose), part in zip(placed, parts, strict=True):
+            world_to_part = np.linalg.inv(part_pose)
+            local = vertices @ world_to_part[:3, :3].T + world_to_part[:3, 3]
+            # a bit per side of the part's box that a vertex lies beyond: a triangle whose three
+            # vertices share a bit lies beyond that side, so its box misses the part's
+            beyond = np.concatenate(
+                [local < mesh.bounds[0] - _MARGIN, local > mesh.bounds[1] + _MARGIN], axis=1
+            )
+            outside = np.packbits(beyond, axis=1, bitorder="little")[:, 0]
+            inside = (outside[faces[:, 0]] & outside[faces[:, 1]] & outside[faces[:, 2]]) == 0
+            if not inside.any():
+                continue
+            chosen = vertices[faces[inside]].reshape(-1, 3)
+            candidates = bvh_model(chosen, np.arange(len(chosen)).reshape(-1, 3))
+            if _touch([part], [_fcl_object(candidates)]):
+                return True
+        return False
 
 
 def _touch(parts: list[fcl.CollisionObject], others: list[fcl.CollisionObject]) -> bool:
