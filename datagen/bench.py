@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")  # one core, before numpy and Open3D start their pools
+    os.environ.setdefault(_var, "1")  # one BLAS/OpenMP thread, set before numpy starts its pools
 
 from datagen.objectsets import build_object, enumerate_set, object_defaults  # noqa: E402
 
@@ -263,5 +263,13 @@ BENCHES = {
 }
 
 
+def one_core() -> None:
+    """Pin this process to one CPU: Open3D's ray casting and TSDF fusion run on a thread pool
+    sized by the CPUs a process may use, which the thread variables above do not reach."""
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+
+
 def run_bench(stage: str, directory: str = "data/quickstart") -> str:
+    one_core()
     return BENCHES[stage](directory) if stage in ("loader", "train") else BENCHES[stage]()

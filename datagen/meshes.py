@@ -832,9 +832,13 @@ def object_record(
     """One objects-shard item (docs/design.md §4.3): ``{"datasets": {name: array}, "attrs": {name: value}}``.
 
     Datasets (object frame, m): ``vertices [V,3] f4``, ``faces [F,3] i4``, ``vertex_normals [V,3]
-    f4`` (unit, outward), ``convex_parts/vertices [P,3] f4``, ``convex_parts/offsets [K+1] i8``.
-    Attrs: ``mass`` = density x volume (kg); ``volume`` (m³) and ``center_mass`` (m, object frame)
-    are the exact primitive's for primitives (centre at the origin) and the mesh's otherwise;
+    f4`` (unit, outward), ``convex_parts/vertices [P,3] f4``, ``convex_parts/offsets [K+1] i8``,
+    and for a mesh whose edges `prepare_mesh` bisected, ``surface/vertices [S,3] f4`` and
+    ``surface/faces [G,3] i4``: its ``metadata["surface"]``, the same surface in fewer faces
+    (what the scenes render). Attrs: ``mass`` = density x volume (kg); ``volume`` (m³) and
+    ``center_mass`` (m, object frame) are the exact primitive's for primitives (centre at the
+    origin) and the mesh's otherwise; meshes add ``inertia`` [3,3] (kg m² about ``center_mass``,
+    `datagen.physics.mass_properties` of the stored mesh, so physics need not integrate it again);
     ``extents`` = axis-aligned extents in the object frame, sorted ascending (m);
     ``primitive`` = canonical JSON of the (scaled) primitive or ""; ``family`` or "";
     ``axis_scale`` = per-axis factors applied before ``scale`` (an extension: URDF non-uniform
@@ -871,6 +875,10 @@ def object_record(
         "convex_parts/vertices": pv,
         "convex_parts/offsets": po,
     }
+    surface = mesh.metadata.get("surface")
+    if surface is not None and not primitive:
+        datasets["surface/vertices"] = np.asarray(surface.vertices, dtype=np.float32)
+        datasets["surface/faces"] = np.asarray(surface.faces, dtype=np.int32)
     attrs = {
         "set": str(set_name),
         "source": str(source),
@@ -893,4 +901,15 @@ def object_record(
         "repair_holes": repair.holes,
         "repair_volume_fraction": repair.volume / volume if volume > 0 else 0.0,
     }
+    if not primitive:
+        from datagen.physics import ObjectSpec, mass_properties
+
+        stored = ObjectSpec(
+            vertices=datasets["vertices"],
+            faces=datasets["faces"],
+            mass=attrs["mass"],
+            center_mass=attrs["center_mass"],
+            name=object_id,
+        )
+        attrs["inertia"] = mass_properties(stored)[2]
     return {"datasets": datasets, "attrs": attrs}

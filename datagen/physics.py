@@ -62,6 +62,7 @@ __all__ = [
     "build_model",
     "contact_params",
     "hand_spec",
+    "mass_properties",
     "mat_to_quat",
     "model_spec",
     "object_initial_pose",
@@ -374,7 +375,10 @@ class ObjectSpec:
     `parts_vertices` [P,3] + `parts_offsets` [K+1] are the convex parts (part k = the hull of
     vertices[offsets[k]:offsets[k+1]]); `primitive` (see `datagen.primitives`), when set, is
     simulated exactly and the parts are ignored. `vertices`/`faces` (watertight) give the mass
-    properties of mesh objects; `center_mass` and `mass` override what they give.
+    properties of mesh objects; `center_mass` and `mass` override what they give, and `inertia`
+    [3,3] (kg m², about `center_mass`, object axes), given with both, replaces the integration
+    over the mesh (the objects shard stores what `mass_properties` gives, so a 40k-face mesh is
+    not integrated again at every model build).
     """
 
     vertices: np.ndarray | None = None
@@ -386,6 +390,7 @@ class ObjectSpec:
     friction: float = 1.0
     center_mass: np.ndarray | None = None
     mass: float | None = None
+    inertia: np.ndarray | None = None
     name: str = "object"
 
     @classmethod
@@ -405,6 +410,7 @@ class ObjectSpec:
             friction=float(at.get("friction", 1.0)),
             center_mass=None if at.get("center_mass") is None else np.asarray(at["center_mass"], np.float64),
             mass=None if at.get("mass") is None else float(at["mass"]),
+            inertia=None if at.get("inertia") is None else np.asarray(at["inertia"], np.float64),
             name=name,
         )
 
@@ -510,14 +516,17 @@ def _corners(box: Box) -> np.ndarray:
     )
 
 
-def _mass_properties(obj: ObjectSpec, parts: list[np.ndarray]) -> tuple[float, np.ndarray, np.ndarray]:
+def mass_properties(obj: ObjectSpec) -> tuple[float, np.ndarray, np.ndarray]:
     """(mass kg, centre of mass [3] m, inertia [3,3] about it, object axes) of a mesh object.
 
     From the watertight analysis mesh when there is one (exact for uniform density), else from
-    the union of the part hulls (overlapping parts then count twice). `center_mass`/`mass` win.
+    the union of the part hulls (overlapping parts then count twice). `center_mass`/`mass` win;
+    with both, a given `inertia` is returned as it is.
     """
     import trimesh
 
+    if obj.inertia is not None and obj.mass and obj.center_mass is not None:
+        return float(obj.mass), np.asarray(obj.center_mass, np.float64), np.asarray(obj.inertia, np.float64)
     if obj.vertices is not None and obj.faces is not None and len(obj.faces):
         meshes = [
             trimesh.Trimesh(
@@ -525,7 +534,7 @@ def _mass_properties(obj: ObjectSpec, parts: list[np.ndarray]) -> tuple[float, n
             )
         ]
     else:
-        meshes = [trimesh.convex.convex_hull(p) for p in parts]
+        meshes = [trimesh.convex.convex_hull(p) for p in obj.parts]
     volumes = np.array([float(m.volume) for m in meshes])
     volume = float(volumes.sum())
     if not volume > 0 or np.any(volumes <= 0):
@@ -767,7 +776,7 @@ def add_object(
 
     An exact primitive geom (a `mass` override sets its density: MuJoCo then derives every
     constant from it), or one mesh geom per convex part with the mass properties of the
-    analysis mesh (`_mass_properties`). Object geoms have priority 1: their friction, solref,
+    analysis mesh (`mass_properties`). Object geoms have priority 1: their friction, solref,
     solimp and condim govern their contacts with the hand.
     """
     body = spec.worldbody.add_body(name=name)
@@ -792,7 +801,7 @@ def add_object(
         raise ItemError(f"physics: object {obj.name}: no primitive and no convex parts")
     for k, pts in enumerate(parts):
         _check_part(k, pts, obj.name)
-    mass, com, inertia = _mass_properties(obj, parts)
+    mass, com, inertia = mass_properties(obj)
     body.explicitinertial = True
     body.mass = mass
     body.ipos = [0.0, 0.0, 0.0]

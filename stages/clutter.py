@@ -75,8 +75,9 @@ def process(work: WorkItem, ctx: ItemContext) -> Item:
     fov: list[float] = []
     extrinsics: list[np.ndarray] = []
 
-    def observe(k: int, meshes: list, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        seen = observe_scene(meshes, poses, item_rng(seed, DOMAIN, f"{work.key}/{k}"), view, timings)
+    def observe(k: int, there: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        surfaces = [dropped["surfaces"][i] for i in there]
+        seen = observe_scene(surfaces, poses, item_rng(seed, DOMAIN, f"{work.key}/{k}"), view, timings)
         fov.append(seen["fov"])
         extrinsics.append(seen["extrinsics"])
         return seen["tsdf"][0], seen["weight"][0]

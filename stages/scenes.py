@@ -68,13 +68,15 @@ def reads(work: WorkItem, available: dict[str, list[str]], manifest: dict[str, A
 
 
 def scene_object(inputs: Inputs, key: str) -> dict[str, Any]:
-    """Object `key` of the objects shards as `drop_objects` takes it (mesh, parts, mass, friction)."""
+    """Object `key` of the objects shards as `drop_objects` takes it (mesh, parts, mass, friction),
+    and `surface` (vertices, faces) where the shard stores the surface the views render."""
     item = inputs.get("objects", key)
     ds, attrs = item["datasets"], item["attrs"]
     return {
         "key": key,
         "vertices": ds["vertices"],
         "faces": ds["faces"],
+        "surface": (ds["surface/vertices"], ds["surface/faces"]) if "surface/faces" in ds else None,
         "parts": unpack_parts(ds["convex_parts/vertices"], ds["convex_parts/offsets"]),
         "primitive": json.loads(attrs["primitive"]) if attrs["primitive"] else None,
         "mass": attrs["mass"],
@@ -145,25 +147,32 @@ def construct_scene(
     noise, fuse). Returns `drop_scene`'s entries and `observe_scene`'s views and volumes.
     """
     dropped = drop_scene(objects, rng, p, timings)
-    return {**dropped, **observe_scene(dropped["meshes"], dropped["poses"], rng, p, timings)}
+    return {**dropped, **observe_scene(dropped["surfaces"], dropped["poses"], rng, p, timings)}
 
 
 def drop_scene(
     objects: list[dict[str, Any]], rng: np.random.Generator, p: dict[str, Any], timings: dict[str, float]
 ) -> dict[str, Any]:
     """Drop `objects` (in this order) into the tray with `p`'s settle parameters (`drop_objects`).
-    Returns the kept objects' `keys` (drop order), `poses` [K,4,4] object → world and analysis
-    `meshes` (object frame); `removed` keys and `settle_time`; `timings` receives settle."""
+    Returns the kept objects' `keys` (drop order), `poses` [K,4,4] object → world, analysis
+    `meshes` and the `surfaces` the views render (object frame; the same surfaces in fewer faces
+    where the objects shard stores one); `removed` keys and `settle_time`; `timings` receives
+    settle."""
     settle = {**p["settle"], "drop_z": tuple(p["settle"]["drop_z"])}
     with timed(timings, "settle"):
         settled = drop_objects(objects, rng, settle=settle)
     keys, poses = settled["keys"], settled["poses"]
     by_key = {obj["key"]: obj for obj in objects}
     meshes = [trimesh.Trimesh(by_key[k]["vertices"], by_key[k]["faces"], process=False) for k in keys]
+    surfaces = [
+        mesh if by_key[k].get("surface") is None else trimesh.Trimesh(*by_key[k]["surface"], process=False)
+        for k, mesh in zip(keys, meshes, strict=True)
+    ]
     return {
         "keys": keys,
         "poses": poses,
         "meshes": meshes,
+        "surfaces": surfaces,
         "removed": settled["removed"],
         "settle_time": float(settled["settle_time"]),
     }
@@ -176,8 +185,9 @@ def observe_scene(
     p: dict[str, Any],
     timings: dict[str, float],
 ) -> dict[str, Any]:
-    """The views of objects `meshes` (object frame) at `poses` [K,4,4] (object → world) in the tray:
-    camera poses, exact depth, noise, and the TSDF snapshots fused from the stored depth.
+    """The views of objects `meshes` (object frame; the surfaces to render) at `poses` [K,4,4]
+    (object → world) in the tray: camera poses, exact depth, noise, and the TSDF snapshots fused
+    from the stored depth.
 
     `p`: as `construct_scene` takes it; `rng` is drawn in this order: the field of view, the
     camera poses, the noise. `timings` receives render, noise, fuse. Returns `fov`, `K` [3,3],

@@ -172,11 +172,11 @@ def _three_boxes() -> tuple[list[ObjectSpec], list[str], list, np.ndarray]:
     )
 
 
-def _looking(view: dict, seed: int):
-    """observe and detect of a round: low-resolution noisy views, the analytic scorer."""
+def _looking(view: dict, seed: int, meshes: list):
+    """observe and detect of a round on `meshes`: low-resolution noisy views, the analytic scorer."""
 
-    def observe(k, meshes, poses):
-        seen = observe_scene(meshes, poses, np.random.default_rng([seed, k]), view, {})
+    def observe(k, there, poses):
+        seen = observe_scene([meshes[i] for i in there], poses, np.random.default_rng([seed, k]), view, {})
         return seen["tsdf"][0], seen["weight"][0]
 
     def detect(k, tsdf, weight):
@@ -196,7 +196,7 @@ def _looking(view: dict, seed: int):
 def test_clutter_removal_of_three_boxes_with_the_analytic_scorer():
     objects, keys, meshes, poses = _three_boxes()
     view = scene_params(width=160, height=120, num_views=8, snapshot_frames=[8])
-    observe, detect = _looking(view, 5)
+    observe, detect = _looking(view, 5, meshes)
     s = setup()
     result = clutter_round(objects, keys, meshes, poses, observe, detect, s, RoundRules(), MetricParams())
     fate = [FATES[i] for i in result["fate"]]
@@ -231,7 +231,7 @@ def test_failure_rules(rule):
     ends the round after 2 failures in a row."""
     objects, keys, meshes, poses = _three_boxes()
 
-    def blind(k, meshes, poses):
+    def blind(k, there, poses):
         return None, None
 
     result = clutter_round(

@@ -518,3 +518,47 @@ def test_prepare_object_makes_the_objects_stage_item_of_an_in_memory_mesh(tmp_pa
         prepare_object(loaded, max_edges=0.01)
     # prepare_mesh alone takes the same defaults
     assert np.max(prepare_mesh(loaded).edges_unique_length) <= object_defaults()["max_edge"]
+
+
+def test_a_remeshed_object_stores_its_surface_and_inertia(tmp_path):
+    """The objects item of a mesh whose edges were bisected keeps the surface before (what scenes
+    render): the same surface in fewer faces, so it renders the same depth. Its stored inertia is
+    what physics would integrate from the stored mesh, to the bit."""
+    from datagen.cameras import intrinsics, look_at, render_depth
+    from datagen.objectsets import prepare_object
+    from datagen.physics import ObjectSpec, mass_properties
+
+    mesh = trimesh.creation.annulus(r_min=0.012, r_max=0.02, height=0.03, sections=24)
+    item = prepare_object(mesh, object_id="ring", work_dir=tmp_path)
+    d, a = item["datasets"], item["attrs"]
+    analysis = trimesh.Trimesh(d["vertices"], d["faces"], process=False)
+    surface = trimesh.Trimesh(d["surface/vertices"], d["surface/faces"], process=False)
+    assert len(surface.faces) * 10 < len(analysis.faces) and surface.is_watertight
+    assert surface.volume == pytest.approx(analysis.volume, rel=1e-6)
+    K = intrinsics(320, 240, 42.0)
+    views = np.stack(
+        [look_at(eye, (0.0, 0.0, 0.0)) for eye in ([0.0, 0.0, 0.2], [0.15, 0.05, 0.1], [0, -0.2, 0.01])]
+    )
+    exact, fewer = render_depth(analysis, views, K, 320, 240), render_depth(surface, views, K, 320, 240)
+    hit = (exact > 0) & (fewer > 0)
+    assert hit.sum() > 5000 and ((exact > 0) != (fewer > 0)).sum() <= 3  # silhouettes agree
+    assert np.abs(exact - fewer)[hit].max() < 1e-6
+    # physics reads the stored inertia instead of integrating the mesh: the same numbers
+    stored = ObjectSpec.from_item(item)
+    integrated = ObjectSpec.from_item(
+        {"datasets": d, "attrs": {k: v for k, v in a.items() if k != "inertia"}}
+    )
+    assert stored.inertia is not None and integrated.inertia is None
+    for given, computed in zip(mass_properties(stored), mass_properties(integrated), strict=True):
+        np.testing.assert_array_equal(given, computed)
+    # a primitive is rendered and simulated exactly as it is: neither is stored
+    prim = build_object(
+        next(
+            s
+            for s in enumerate_set({"name": "p", "builtin": "primitives"}, tmp_path)
+            if s.object_id == "cube_000"
+        ),
+        work_dir=tmp_path,
+        **BUILD,
+    )
+    assert "surface/faces" not in prim["datasets"] and "inertia" not in prim["attrs"]

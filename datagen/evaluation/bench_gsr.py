@@ -73,7 +73,7 @@ def run_benchmark(clutter: tuple[int, ...] = (5, 20), scenes: int = 2) -> dict[s
             specs = [ObjectSpec.from_item(inputs.get("objects", k), name=k) for k in kept]
             timings: dict[str, float] = {}
             settled = settle_scene(specs, dropped["keys"], dropped["poses"], setup, timings)
-            seen = observe_scene(dropped["meshes"], settled.poses, ctx.rng, view, timings)
+            seen = observe_scene(dropped["surfaces"], settled.poses, ctx.rng, view, timings)
             with timed(timings, "detect"):
                 origin, voxel = p["scene"]["volume_origin"], p["scene"]["voxel_size"]
                 detection = detect_grasp(

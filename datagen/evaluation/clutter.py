@@ -6,8 +6,9 @@ A round starts from a settled scene (objects [K], their exact meshes and poses).
    previous attempt left them in (at rest; the PyBullet poses before the first attempt, whose
    re-settle drift is recorded) and settle, hand parked (`settle_scene`); an object whose centre
    of mass is no longer over the tray leaves the round (``left_tray``);
-2. observe and detect: the caller's `observe` renders the noisy views of that state and fuses
-   them; `detect` finds one grasp on the volume (no grasp: the round ends, ``no_grasp``);
+2. observe and detect: the caller's `observe` renders the noisy views of that state (the objects
+   there, at their poses) and fuses them; `detect` finds one grasp on the volume (no grasp: the
+   round ends, ``no_grasp``);
 3. measure and execute: AS and CFR against the true state (`TrueScene`), then the grasp in the
    scene (`execute_grasp`). Its target is the object nearest the grasp centre.
 4. A held object is removed (``grasped``). A failure counts against its target: with
@@ -79,7 +80,7 @@ class RoundRules:
         return self.max_attempts or self.max_failures * num_objects
 
 
-Observe = Callable[[int, list[trimesh.Trimesh], np.ndarray], tuple[np.ndarray, np.ndarray]]
+Observe = Callable[[int, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
 Detect = Callable[[int, np.ndarray, np.ndarray], Detection]
 
 
@@ -143,7 +144,7 @@ def attempt_at(
     here = [meshes[i] for i in there]
     if scene is None:
         scene = scene_at([objects[i] for i in there], [keys[i] for i in there], poses[there], setup, timings)
-    tsdf, weight = observe(k, here, poses[there])
+    tsdf, weight = observe(k, there, poses[there])
     grasp = detect(k, tsdf, weight).grasp
     if grasp is None:
         return None
@@ -222,7 +223,8 @@ def clutter_round(
     """Run one round (module docstring) on objects [K] (physics specs, keys, exact meshes in the
     object frame) starting at `poses` [K,4,4] (object → world, e.g. PyBullet-settled).
 
-    `observe(k, meshes, poses)` -> (tsdf, weight) of the objects in the tray at attempt k;
+    `observe(k, there, poses)` -> (tsdf, weight) at attempt k of the objects in the tray, `there`
+    (indices into `objects`), at `poses` [len(there),4,4];
     `detect(k, tsdf, weight)` -> its `Detection`. `timings` receives the seconds per phase.
     Returns {"attempts": per-attempt arrays [A, ...] (`_attempt_columns`: the state each started
     from, NaN for objects gone; the grasp, AS, CFR, its target; the execution; the object
