@@ -32,11 +32,13 @@ __all__ = [
     "jittered_fov",
     "kinect_noise",
     "look_at",
+    "pixel_ray_axes",
     "pixel_rays",
     "render_depth",
     "render_depth_pybullet",
     "tiny_renderer_projection",
     "uint16_to_depth",
+    "world_rays",
 ]
 
 DEPTH_UNIT = 1e-4  # m per uint16 step (0.1 mm)
@@ -139,6 +141,24 @@ def pixel_rays(K: np.ndarray, width: int, height: int) -> np.ndarray:
     return np.stack([x, y, np.ones_like(x)], axis=-1)
 
 
+def pixel_ray_axes(K: np.ndarray, width: int, height: int) -> np.ndarray:
+    """`pixel_rays` as three contiguous rows [3,H·W] (x, y, z of every pixel's direction)."""
+    return np.ascontiguousarray(pixel_rays(K, width, height).reshape(-1, 3).T)
+
+
+def world_rays(directions: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """Rays [N,6] float32 (origin, direction; world) of a camera at `pose` [4,4] camera → world
+    through `directions` [3,N] (`pixel_ray_axes`). Rotated an axis at a time: three times faster
+    than an einsum over [N,3], with the same sums."""
+    x, y, z = directions
+    rays = np.empty((len(x), 6), np.float32)
+    rays[:, :3] = pose[:3, 3]
+    R = pose[:3, :3]
+    for i in range(3):
+        rays[:, 3 + i] = R[i, 0] * x + R[i, 1] * y + R[i, 2] * z
+    return rays
+
+
 def render_depth(
     meshes_world: trimesh.Trimesh | list[trimesh.Trimesh],
     extrinsics: np.ndarray,
@@ -161,16 +181,11 @@ def render_depth(
         o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
         o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)),
     )
-    x, y, z = np.ascontiguousarray(pixel_rays(K, width, height).reshape(-1, 3).T)  # camera frame
+    directions = pixel_ray_axes(K, width, height)
     poses = _as_poses(extrinsics)
     out = np.zeros((len(poses), height, width), np.float32)
     for t, pose in enumerate(poses):
-        rays = np.empty((len(x), 6), np.float32)
-        rays[:, :3] = pose[:3, 3]
-        R = pose[:3, :3]
-        for i in range(3):  # world direction = R · camera direction, an axis at a time (3x faster)
-            rays[:, 3 + i] = R[i, 0] * x + R[i, 1] * y + R[i, 2] * z
-        hit = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+        hit = scene.cast_rays(o3d.core.Tensor(world_rays(directions, pose)))["t_hit"].numpy()
         out[t] = np.where(np.isfinite(hit), hit, 0.0).reshape(height, width)
     return out
 

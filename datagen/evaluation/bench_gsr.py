@@ -106,6 +106,7 @@ def run_benchmark(clutter: tuple[int, ...] = (5, 20), scenes: int = 2) -> dict[s
                     )
                 steps += int(round(attempt.simulated_time / dt))
                 reason = attempt.reason
+            raw_cast, raw_fuse = _raw_views(dropped["surfaces"], settled.poses, seen, view)
             raw = scene_at(specs, dropped["keys"], settled.poses, setup)
             started = time.perf_counter()
             for _ in range(steps):
@@ -120,6 +121,8 @@ def run_benchmark(clutter: tuple[int, ...] = (5, 20), scenes: int = 2) -> dict[s
                     "total": float(sum(timings.get(k, 0.0) for k in PHASES)),
                     "steps": steps,
                     "raw_step_seconds": raw_seconds,
+                    "raw_cast_seconds": raw_cast,
+                    "raw_fuse_seconds": raw_fuse,
                     "reason": reason,
                     "drift_max": float(settled.drift.max()) if len(kept) else float("nan"),
                 }
@@ -128,15 +131,61 @@ def run_benchmark(clutter: tuple[int, ...] = (5, 20), scenes: int = 2) -> dict[s
     return {"rows": rows}
 
 
+def _raw_views(
+    surfaces: list, poses: np.ndarray, seen: dict[str, Any], view: dict[str, Any]
+) -> tuple[float, float]:
+    """Seconds of Open3D's own calls for the views of `seen` (`observe_scene`): `cast_rays` of
+    every view's rays on the scene (its BVH built before), `integrate` of every stored depth
+    image into a fresh volume (its images made before)."""
+    import open3d as o3d
+
+    from datagen.cameras import pixel_ray_axes, uint16_to_depth, world_rays
+    from datagen.scene_labels import scene_mesh
+    from datagen.tray import tray_mesh
+    from datagen.tsdf import open3d_integration
+
+    world = scene_mesh(surfaces, poses, [tray_mesh()])
+    caster = o3d.t.geometry.RaycastingScene()
+    caster.add_triangles(
+        o3d.core.Tensor(np.asarray(world.vertices, np.float32)),
+        o3d.core.Tensor(np.asarray(world.faces, np.uint32)),
+    )
+    directions = pixel_ray_axes(seen["K"], view["width"], view["height"])
+    rays = [o3d.core.Tensor(world_rays(directions, pose)) for pose in seen["extrinsics"]]
+    caster.cast_rays(rays[0])  # builds the BVH
+    started = time.perf_counter()
+    for batch in rays:
+        caster.cast_rays(batch)
+    cast = time.perf_counter() - started
+    depth = uint16_to_depth(seen["depth"])
+    volume, intrinsic, frame = open3d_integration(
+        seen["K"],
+        depth.shape[1:],
+        view["voxel_size"],
+        view["volume_origin"],
+        max(view["volume_shape"]),
+        seen["truncation"],
+    )
+    frames = [frame(d) for d in depth]
+    started = time.perf_counter()
+    for image, pose in zip(frames, seen["extrinsics"], strict=True):
+        volume.integrate(image, intrinsic, np.linalg.inv(pose))
+    return cast, time.perf_counter() - started
+
+
 def format_benchmark(result: dict[str, Any]) -> str:
     head = f"{'scene':>17s} {'obj':>3s} {'geoms':>5s} " + " ".join(f"{p[:8]:>8s}" for p in PHASES)
-    head += f" {'total':>6s} {'steps':>5s} {'raw mj':>7s} {'us/step':>7s} {'physics':>7s}  outcome"
+    head += (
+        f" {'total':>6s} {'raw cast':>8s} {'raw fuse':>8s} {'steps':>5s} {'raw mj':>7s} {'us/step':>7s}"
+        f" {'physics':>7s}  outcome"
+    )
     lines = [
         "bench gsr (one core; seconds of one grasp attempt in the whole scene, by phase: MuJoCo "
         "model build, re-settle, 20 noisy 640x480 views rendered, noise, fused, detection with the "
-        "analytic scorer, metrics, execution; raw mj: mj_step of the same model, objects at rest, "
-        "for the steps the attempt simulated (settle + execution); physics = (re-settle + "
-        "execution) / raw)",
+        "analytic scorer, metrics, execution. Raw, same run: raw cast = Open3D cast_rays of the 20 "
+        "views' rays, raw fuse = Open3D integrate of the 20 images, raw mj = mj_step of the same "
+        "model, objects at rest, for the steps the attempt simulated (settle + execution); "
+        "physics = (re-settle + execution) / raw mj)",
         head,
     ]
     for r in result["rows"]:
@@ -144,7 +193,8 @@ def format_benchmark(result: dict[str, Any]) -> str:
         raw = r["raw_step_seconds"]
         ratio = (r["phases"]["resettle"] + r["phases"]["execute"]) / max(raw, 1e-9)
         lines.append(
-            f"{r['key']:>17s} {r['objects']:3d} {r['geoms']:5d} {cells} {r['total']:6.2f} {r['steps']:5d} "
+            f"{r['key']:>17s} {r['objects']:3d} {r['geoms']:5d} {cells} {r['total']:6.2f} "
+            f"{r['raw_cast_seconds']:8.3f} {r['raw_fuse_seconds']:8.3f} {r['steps']:5d} "
             f"{raw:7.3f} {1e6 * raw / max(r['steps'], 1):7.0f} {ratio:6.2f}x  {r['reason']}"
         )
     for label, big in (("5 objects", False), ("20 objects", True)):
