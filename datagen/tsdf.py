@@ -290,8 +290,10 @@ def fit_normals(
     delta = index - points_voxel[:, None, :]
     w = valid * np.exp(-(delta**2).sum(axis=-1) / (2.0 * sigma * sigma))
     design = np.concatenate([np.ones(delta.shape[:2] + (1,)), delta], axis=-1)  # [N,M,4]
-    normal_matrix = np.einsum("nm,nmi,nmj->nij", w, design, design) + 1e-9 * np.eye(4)
-    rhs = np.einsum("nm,nmi,nm->ni", w, design, values)
+    weighted = w[..., None] * design
+    # batched matmul: a three-operand einsum is four times slower on these shapes
+    normal_matrix = np.swapaxes(weighted, 1, 2) @ design + 1e-9 * np.eye(4)
+    rhs = np.einsum("nmi,nm->ni", weighted, values)
     gradient = np.linalg.solve(normal_matrix, rhs[..., None])[:, 1:, 0]
     length = np.linalg.norm(gradient, axis=1, keepdims=True)
     ok = (valid.sum(axis=1) >= 8) & (length[:, 0] > 1e-9)
