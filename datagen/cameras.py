@@ -284,26 +284,31 @@ def render_depth_pybullet(
 # sensor noise and storage
 
 
+def _central_differences(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(d/du, d/dv) of an image [H,W]: central differences p[+1] - p[-1], one-sided at the border
+    (the edge replicated)."""
+    du, dv = np.empty_like(p), np.empty_like(p)
+    du[:, 1:-1], du[:, 0], du[:, -1] = p[:, 2:] - p[:, :-2], p[:, 1] - p[:, 0], p[:, -1] - p[:, -2]
+    dv[1:-1], dv[0], dv[-1] = p[2:] - p[:-2], p[1] - p[0], p[-1] - p[-2]
+    return du, dv
+
+
 def _grazing_angle(depth: np.ndarray, rays: np.ndarray) -> np.ndarray:
     """Angle (rad) between the view ray and the surface normal per pixel, from depth gradients.
 
     `rays`: `pixel_rays` of the image [H,W,3]. Normals are the cross product of central
     differences of the back-projected points; pixels with a missing neighbour count as grazing
     (π/2): they are silhouettes or lie next to holes. Written out per component (the same
-    arithmetic as np.cross and np.linalg.norm, three times faster on [H,W,3]).
+    arithmetic as np.cross and np.linalg.norm, several times faster on [H,W,3]).
     """
-    P = rays * depth[..., None]
-    # Edge-replicated padding: at the image border the central difference becomes one-sided.
-    Pp = np.pad(P, ((1, 1), (1, 1), (0, 0)), mode="edge")
-    vp = np.pad(depth > 0, 1, mode="edge")
-    du = Pp[1:-1, 2:] - Pp[1:-1, :-2]
-    dv = Pp[2:, 1:-1] - Pp[:-2, 1:-1]
-    ok = vp[1:-1, 1:-1] & vp[1:-1, 2:] & vp[1:-1, :-2] & vp[2:, 1:-1] & vp[:-2, 1:-1]
-    (a0, a1, a2), (b0, b1, b2), (p0, p1, p2) = (
-        np.moveaxis(du, -1, 0),
-        np.moveaxis(dv, -1, 0),
-        np.moveaxis(P, -1, 0),
-    )
+    p0, p1, p2 = (rays[..., i] * depth for i in range(3))
+    (a0, b0), (a1, b1), (a2, b2) = (_central_differences(c) for c in (p0, p1, p2))
+    valid = depth > 0
+    ok = valid.copy()  # the pixel and its four neighbours (the border's own value stands in)
+    ok[:, 1:] &= valid[:, :-1]
+    ok[:, :-1] &= valid[:, 1:]
+    ok[1:] &= valid[:-1]
+    ok[:-1] &= valid[1:]
     n0, n1, n2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
     norms = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2) * np.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
     cos = np.abs(n0 * p0 + n1 * p1 + n2 * p2) / np.maximum(norms, 1e-12)
@@ -369,7 +374,8 @@ def kinect_noise(
     d = np.asarray(depth, np.float64)
     shape = d.shape
     frames = d.reshape((-1,) + shape[-2:])
-    offsets = rng.standard_normal((2,) + frames.shape) * lateral_px
+    offsets = rng.standard_normal((2,) + frames.shape)
+    offsets *= lateral_px
     noise = rng.standard_normal(frames.shape)
     draw = rng.random(frames.shape)
     a, b, z0 = axial
