@@ -11,6 +11,7 @@ import open3d as o3d
 
 from datagen.approach import approach0, free_mask
 from datagen.gripper import Gripper
+from datagen.meshes import raycasting_scene
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -80,10 +81,7 @@ def contact_pairs(
     vertex = np.flatnonzero(valid)
     n1 = normals[vertex] / length[vertex, None]
     origins = vertices[vertex] - offset * n1
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(
-        o3d.core.Tensor(vertices.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32))
-    )
+    scene = raycasting_scene((vertices, faces))
     t, face = _cast(scene, origins, -n1)
     missed = np.flatnonzero(~np.isfinite(t))
     if len(missed):

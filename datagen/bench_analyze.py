@@ -19,6 +19,7 @@ import trimesh
 from datagen.antipodal import analyze_mesh, antipodal_score, contact_pairs
 from datagen.approach import approach0, approach_frames, collides_fcl, free_mask, prepare_gripper
 from datagen.gripper import Gripper, load_gripper
+from datagen.meshes import raycasting_scene
 
 
 def _remeshed(mesh: trimesh.Trimesh, edge: float) -> trimesh.Trimesh:
@@ -65,8 +66,7 @@ def _cube_case(gripper: Gripper, num_approaches: int) -> dict:
     collision = _best(lambda: free_mask(gripper, v, f, pairs["p1"], pairs["p2"], a0, num_approaches))
     total = _best(lambda: analyze_mesh(v, f, n, gripper, num_approaches=num_approaches))
 
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(f.astype(np.uint32)))
+    scene = raycasting_scene((v, f))
     rays_in = o3d.core.Tensor(np.c_[v - 1e-5 * n, -n].astype(np.float32))
     raw_rays = _best(lambda: scene.cast_rays(rays_in, nthreads=1))
 

@@ -25,6 +25,8 @@ import math
 import numpy as np
 import trimesh
 
+from datagen.meshes import raycasting_scene
+
 __all__ = [
     "camera_poses",
     "depth_to_uint16",
@@ -176,11 +178,7 @@ def render_depth(
     import open3d as o3d
 
     mesh = _as_mesh(meshes_world)
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(
-        o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
-        o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)),
-    )
+    scene = raycasting_scene((mesh.vertices, mesh.faces))
     directions = pixel_ray_axes(K, width, height)
     poses = _as_poses(extrinsics)
     out = np.zeros((len(poses), height, width), np.float32)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import trimesh
@@ -41,6 +42,7 @@ __all__ = [
     "sorted_extents",
     "pack_parts",
     "prepare_mesh",
+    "raycasting_scene",
     "unpack_parts",
 ]
 
@@ -470,6 +472,20 @@ def prepare_mesh(
     return mesh
 
 
+def raycasting_scene(*meshes: tuple[np.ndarray, np.ndarray]) -> Any:
+    """An Open3D ray-casting scene (Embree) of triangle meshes given as (vertices [V,3], faces
+    [F,3]) in one frame, float32 as Embree takes them; geometry id i is meshes[i]. Its BVH is
+    built at the first query."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    for vertices, faces in meshes:
+        scene.add_triangles(
+            o3d.core.Tensor(np.asarray(vertices, np.float32)), o3d.core.Tensor(np.asarray(faces, np.uint32))
+        )
+    return scene
+
+
 def sorted_extents(mesh: trimesh.Trimesh) -> np.ndarray:
     """Axis-aligned extents (m) in the mesh frame, sorted ascending."""
     return np.sort(np.asarray(mesh.extents, dtype=np.float64))
@@ -750,11 +766,7 @@ def decomposition_fidelity(mesh: trimesh.Trimesh, parts: list[np.ndarray]) -> Fi
     volume = float(mesh.volume)
     outside = trimesh.boolean.difference([union, mesh], engine="manifold", check_volume=False)
     inside = trimesh.boolean.intersection([union, mesh], engine="manifold", check_volume=False)
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(
-        o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
-        o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)),
-    )
+    scene = raycasting_scene((mesh.vertices, mesh.faces))
     points = _union_surface_points(hulls, FIDELITY_SAMPLES)
     distance = scene.compute_distance(o3d.core.Tensor(points.astype(np.float32)), nthreads=1).numpy()
     p50, p90 = np.percentile(distance, [50, 90])

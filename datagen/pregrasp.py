@@ -26,6 +26,7 @@ import open3d as o3d
 from scipy.spatial import ConvexHull, cKDTree
 
 from datagen.approach import bvh_model
+from datagen.meshes import raycasting_scene
 from datagen.physics import HandSpec
 
 __all__ = ["SAMPLE_SPACING", "mesh_penetration"]
@@ -83,10 +84,7 @@ def mesh_penetration(
     hulls = _hulls(hand)
     mesh = fcl.CollisionObject(bvh_model(vertices, faces), fcl.Transform())
     parts = [fcl.CollisionObject(h.bvh, fcl.Transform()) for h in hulls]
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(
-        o3d.core.Tensor(vertices.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32))
-    )
+    scene = raycasting_scene((vertices, faces))
     tree = cKDTree(vertices)
     lo, hi = vertices.min(0), vertices.max(0)
 

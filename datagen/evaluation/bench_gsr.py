@@ -140,16 +140,13 @@ def _raw_views(
     import open3d as o3d
 
     from datagen.cameras import pixel_ray_axes, uint16_to_depth, world_rays
+    from datagen.meshes import raycasting_scene
     from datagen.scene_labels import scene_mesh
     from datagen.tray import tray_mesh
     from datagen.tsdf import open3d_integration
 
     world = scene_mesh(surfaces, poses, [tray_mesh()])
-    caster = o3d.t.geometry.RaycastingScene()
-    caster.add_triangles(
-        o3d.core.Tensor(np.asarray(world.vertices, np.float32)),
-        o3d.core.Tensor(np.asarray(world.faces, np.uint32)),
-    )
+    caster = raycasting_scene((world.vertices, world.faces))
     directions = pixel_ray_axes(seen["K"], view["width"], view["height"])
     rays = [o3d.core.Tensor(world_rays(directions, pose)) for pose in seen["extrinsics"]]
     caster.cast_rays(rays[0])  # builds the BVH

@@ -30,6 +30,7 @@ import trimesh
 
 from datagen.approach import bvh_model
 from datagen.gripper import Gripper
+from datagen.meshes import raycasting_scene
 from datagen.scene_labels import ground_mesh
 from datagen.schemas import section_defaults
 from datagen.tray import tray_mesh
@@ -80,13 +81,7 @@ class TrueScene:
         """An Open3D ray-casting scene of the posed `objects` (indices; geometry id j is objects[j]):
         the queries below need only the objects that can answer them, and building the scene
         (its BVH) is what costs."""
-        scene = o3d.t.geometry.RaycastingScene()
-        for k in objects:
-            scene.add_triangles(
-                o3d.core.Tensor(np.asarray(self.posed[k].vertices, np.float32)),
-                o3d.core.Tensor(np.asarray(self.posed[k].faces, np.uint32)),
-            )
-        return scene
+        return raycasting_scene(*((self.posed[k].vertices, self.posed[k].faces) for k in objects))
 
     def antipodal(self, pose: np.ndarray, opening: float, params: MetricParams) -> dict[str, Any]:
         """AS of the grasp frame `pose` [4,4] at `opening` (m): {"as", "contacts" [2,3] (NaN where a
