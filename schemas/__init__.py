@@ -1,6 +1,7 @@
 """Versioned layouts of every shard kind and of the manifest, as JSON, and their validator."""
 
 from datagen.schemas.validate import (
+    hashed_view,
     load_layout,
     resolve_layout,
     resolve_manifest,
@@ -11,6 +12,7 @@ from datagen.schemas.validate import (
 )
 
 __all__ = [
+    "hashed_view",
     "load_layout",
     "resolve_layout",
     "resolve_manifest",

@@ -2,7 +2,9 @@
 
 Layouts are data: `manifest.v1.json` lists every manifest key with its type and default;
 `<kind>.v<N>.json` lists the groups, datasets (dtype, symbolic shape, units, frame) and attributes
-of one shard kind. This module is the only code that interprets them.
+of one shard kind. This module is the only code that interprets them. A manifest key marked
+`"unhashed_default": true` was added after datasets were built: at its default it stays out of the
+manifest hash (`hashed_view`).
 """
 
 from __future__ import annotations
@@ -95,6 +97,30 @@ def resolve_layout(
     marked ``"optional": true`` resolves to None when absent.
     """
     return _resolve_table(data, load_layout(name, version)["fields"], "", source, base_dir)
+
+
+def hashed_view(data: dict[str, Any], name: str = "manifest", version: int = 1) -> dict[str, Any]:
+    """The resolved manifest `data` as its hash sees it: keys marked ``"unhashed_default": true``
+    (added to the layout after datasets were built) are left out while they hold their default,
+    so a manifest resolved before they existed hashes the same and its dataset can be continued."""
+    return _hashed_table(data, load_layout(name, version)["fields"])
+
+
+def _hashed_table(data: dict[str, Any], fields: dict[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        spec = fields.get(key)
+        if spec is None:
+            out[key] = value
+        elif spec.get("unhashed_default") and value == spec.get("default"):
+            continue
+        elif spec["type"] == "table" and isinstance(value, dict):
+            out[key] = _hashed_table(value, _table_fields(spec))
+        elif spec["type"] == "array" and isinstance(value, list):
+            out[key] = [_hashed_table(v, spec["items"]["fields"]) for v in value]
+        else:
+            out[key] = value
+    return out
 
 
 def _table_fields(spec: dict[str, Any]) -> dict[str, Any]:

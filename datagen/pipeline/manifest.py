@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from datagen.errors import ManifestError
-from datagen.schemas import resolve_layout
+from datagen.schemas import hashed_view, resolve_layout
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -59,8 +59,9 @@ def check_manifest(manifest: dict[str, Any], source: str) -> None:
 
 
 def manifest_hash(manifest: dict[str, Any]) -> str:
-    """sha256 of the resolved manifest's canonical JSON (sorted keys, no whitespace)."""
-    return hashlib.sha256(canonical_json(manifest).encode()).hexdigest()
+    """sha256 of the resolved manifest's canonical JSON (sorted keys, no whitespace), keys the
+    layout gained later left out at their default (`schemas.hashed_view`)."""
+    return hashlib.sha256(canonical_json(hashed_view(manifest)).encode()).hexdigest()
 
 
 def canonical_json(value: Any) -> str:

@@ -51,6 +51,7 @@ from datagen.pipeline.record import FAILURE_LOG, Record, one_line
 from datagen.pipeline.shards import Item, content_hashes, file_sha256, remove_temporaries, write_shard
 from datagen.pipeline.stage import Inputs, ItemContext, Stage, WorkItem
 from datagen.pipeline.survey import Survey, apply_survey, item_inputs, shard_on_disk, survey_run
+from datagen.schemas import hashed_view
 from datagen.seeding import item_rng
 
 
@@ -145,7 +146,8 @@ def run_shard(task: ShardTask) -> dict[str, Any]:
         "item_inputs": canonical_json(digests),
         "failed_items": canonical_json(sorted(f["key"] for f in failed)),
         "skipped_items": canonical_json(skipped),
-        "params": canonical_json(params),
+        # as hashed: keys the layout gained later stay out at their default, so shards match old builds
+        "params": canonical_json(stage.params(hashed_view(manifest))),
         **stage.shard_attrs(manifest),
     }
     # Under a temporary name: only the coordinator, which holds the dataset's lock, renames it into

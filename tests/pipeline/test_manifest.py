@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 
 import pytest
 
 from datagen.errors import ManifestError
 from datagen.pipeline.manifest import load_manifest, manifest_hash
+from datagen.pipeline.record import Record
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -90,6 +92,21 @@ def test_hash_is_canonical_and_sensitive(tmp_path):
     b = load_manifest(_write(tmp_path, GOOD.replace("seed = 5", 'seed = 5\nversion = "1"')))
     c = load_manifest(_write(tmp_path, GOOD.replace("seed = 5", "seed = 6")))
     assert manifest_hash(a) == manifest_hash(b) != manifest_hash(c)
+
+
+def test_keys_added_later_leave_old_manifests_hash_unchanged(tmp_path):
+    """A record resolved before the object sets gained `kind` and `mesh_root` is the same manifest
+    while they hold their defaults, and no longer once one of them is set."""
+    new = load_manifest(_write(tmp_path, GOOD))
+    old = copy.deepcopy(new)
+    for table in old["objects"]["sets"]:
+        del table["kind"], table["mesh_root"]
+    assert manifest_hash(old) == manifest_hash(new)
+    Record(directory=tmp_path, manifest=old).check_manifest(new)
+    new["objects"]["sets"][0]["kind"] = "acronym"
+    assert manifest_hash(old) != manifest_hash(new)
+    with pytest.raises(ManifestError, match="dataset of another manifest"):
+        Record(directory=tmp_path, manifest=old).check_manifest(new)
 
 
 @pytest.mark.parametrize("name", ["quickstart.toml", "cpn-primitives.toml", "small.toml", "medium.toml"])
