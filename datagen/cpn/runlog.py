@@ -17,6 +17,7 @@ import datagen
 from datagen.cpn.model import CPN
 from datagen.cpn.transform import InputTransform
 from datagen.pipeline.atomic import write_text_atomic
+from datagen.pipeline.record import Record
 
 
 def truncate_log(path: Path, step: int) -> None:
@@ -126,6 +127,8 @@ def write_run(
         config=config,
         dataset=str(dataset.resolve()),
         dataset_hash=data_hash,
+        # the learning curve's x (`datagen.evaluation.curve`), kept here in case the dataset moves
+        train_scenes=len(Record.load(dataset).extra.get("splits", {}).get("train", [])),
         transform=InputTransform(**config["model"]).to_dict(),
         parameters=sum(p.numel() for p in model.parameters()),
     )

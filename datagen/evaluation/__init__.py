@@ -4,6 +4,7 @@ execution in MuJoCo, clutter removal, cells and the report."""
 from datagen.evaluation.attempt import execution_record, measure_grasp
 from datagen.evaluation.cells import attempt_key, cell_objects, cells, draw_objects, scene_params
 from datagen.evaluation.config import is_evaluation, load_evaluation, resolve_evaluation
+from datagen.evaluation.curve import CURVE_METRICS, learning_curve, training_scenes
 from datagen.evaluation.detect import (
     Detection,
     DetectParams,
@@ -52,6 +53,7 @@ __all__ = [
     "ATTEMPT_REASONS",
     "AnalyticScorer",
     "Attempt",
+    "CURVE_METRICS",
     "DetectParams",
     "Detection",
     "END_REASONS",
@@ -85,6 +87,7 @@ __all__ = [
     "execute_grasp",
     "execution_record",
     "is_evaluation",
+    "learning_curve",
     "link_objects",
     "load_evaluation",
     "make_scorer",
@@ -99,6 +102,7 @@ __all__ = [
     "settle",
     "settle_scene",
     "to_voxel",
+    "training_scenes",
     "tsdf_contact_pairs",
     "wilson_interval",
     "write_report",

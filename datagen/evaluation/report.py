@@ -26,6 +26,7 @@ from matplotlib.figure import Figure
 
 from datagen.errors import DatagenError
 from datagen.evaluation.config import is_evaluation
+from datagen.evaluation.curve import CURVE_METRICS, learning_curve
 from datagen.evaluation.stats import average_precision, mcnemar_exact, paired_bootstrap, precision_at
 from datagen.pipeline.record import Record
 from datagen.pipeline.registry import get_stage
@@ -187,6 +188,7 @@ def evaluation_summary(directory: Path) -> dict[str, Any]:
         "failed": len(record.stage_failed("evaluate")) + len(record.stage_failed("clutter")),
         "cells": cells,
         "rounds": round_cells,
+        "overall": _overall(attempts, rounds, seed=len(cells)),
         "mean_seconds": {step: float(np.mean(v)) for step, v in sorted(steps.items())},
         # per scene and per round, what the comparison of evaluations pairs up
         "scenes": {
@@ -241,6 +243,27 @@ def _pair_cell(rows: list[dict[str, Any]], seed: int) -> dict[str, Any]:
     return {
         name: _mean([a[name] for a in rows], seed)
         for name in ("pair_ap", "precision_at_1", "precision_at_10", "good_share")
+    }
+
+
+def _overall(attempts: list[dict[str, Any]], rounds: list[dict[str, Any]], seed: int) -> dict[str, Any]:
+    """Every cell together: found and success over the scenes, CFR and AS over the found grasps,
+    pair AP over the scenes with a true-good pair, GCR over the clutter-removal rounds' objects."""
+    found = [a for a in attempts if a["found"]]
+    objects, removed = sum(r["objects"] for r in rounds), sum(r["removed_by_grasp"] for r in rounds)
+    return {
+        "scenes": len(attempts),
+        "rounds": len(rounds),
+        "found_rate": _rate([a["found"] for a in attempts]),
+        "gsr_per_scene": _rate([a["success"] for a in attempts]),
+        "cfr": _rate([a["collision_free"] for a in found]),
+        "as_mean": _mean([a["as_score"] for a in found], seed),
+        "pair_ap": _mean([a["pair_ap"] for a in attempts], seed),
+        "gcr": {
+            "value": removed / objects if objects else math.nan,
+            "ci95": list(wilson_interval(removed, objects)),
+            "count": removed,
+        },
     }
 
 
@@ -323,12 +346,18 @@ def _interval(metric: dict[str, Any], digits: int, scale: float = 1.0) -> str:
     return f"{_fmt(metric['value'], digits, scale)} [{_fmt(lo, digits, scale)}, {_fmt(hi, digits, scale)}]"
 
 
-def markdown(summaries: list[dict[str, Any]], comparisons: list[dict[str, Any]] = ()) -> str:
+def markdown(
+    summaries: list[dict[str, Any]],
+    comparisons: list[dict[str, Any]] = (),
+    curve: dict[str, Any] | None = None,
+) -> str:
     """The report as Markdown: the Table-1 layout, the Table-2 layout, the pairwise comparisons,
-    then each evaluation's details."""
+    the learning curve (`datagen.evaluation.curve`, when there is one), then each evaluation's
+    details."""
     names = [s["scorer"]["name"] for s in summaries]
     labels = [_label(s, names) for s in summaries]
     lines = _table1(summaries, labels) + _table2(summaries, labels) + _comparisons_table(list(comparisons))
+    lines += _curve_table(curve)
     for summary, label in zip(summaries, labels, strict=True):
         lines += _details(summary, label)
     return "\n".join(lines) + "\n"
@@ -549,14 +578,18 @@ _MARKERS = ("o", "s", "^", "D", "v", "P", "X", "*")
 _OFFSET = 0.06
 
 
-def plot(summaries: list[dict[str, Any]], path: Path) -> Path:
+def plot(summaries: list[dict[str, Any]], path: Path, curve: dict[str, Any] | None = None) -> Path:
     """PNG of each metric against clutter level: a line per object set and evaluation, 95% bars;
-    each series has its own marker and a small shift along x, so coinciding lines stay visible."""
+    each series has its own marker and a small shift along x, so coinciding lines stay visible.
+    Below them, when there is one, the learning curve (`_plot_curve`)."""
     names = [s["scorer"]["name"] for s in summaries]
-    fig = Figure(figsize=(17, 7.5))
+    fig = Figure(figsize=(17, 7.5 if curve is None else 14.5), layout="constrained")
     FigureCanvasAgg(fig)
+    top, bottom = (fig, None) if curve is None else fig.subfigures(2, 1, height_ratios=(7.5, 7))
+    if bottom is not None:
+        _plot_curve(bottom.subplots(2, (len(CURVE_METRICS) + 1) // 2).ravel(), curve)
     panels = [("cells", *panel) for panel in _PANELS] + [("rounds", *panel) for panel in _ROUND_PANELS]
-    axes = fig.subplots(2, (len(panels) + 1) // 2).ravel()
+    axes = top.subplots(2, (len(panels) + 1) // 2).ravel()
     for ax in axes[len(panels) :]:
         ax.set_visible(False)
     series = [
@@ -590,9 +623,35 @@ def plot(summaries: list[dict[str, Any]], path: Path) -> Path:
         ax.set_xticks(levels)
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=8)
-    fig.tight_layout()
     fig.savefig(path, dpi=100)
     return path
+
+
+def _plot_curve(axes: Any, curve: dict[str, Any]) -> None:
+    """Each metric of the learning curve on one of `axes`: the checkpoints against their training
+    scenes (log scale, 95% bars), each baseline a horizontal line over its shaded interval."""
+    x = np.array([p["train_scenes"] for p in curve["points"]], float)
+    for ax, (name, label, scale) in zip(axes, CURVE_METRICS, strict=True):
+        for kind, baseline in curve["baselines"].items():
+            value, (lo, hi) = baseline[name]["value"], baseline[name]["ci95"]
+            if math.isnan(value):
+                continue
+            style, color = ("--", "tab:blue") if kind == "analytic" else (":", "tab:orange")
+            ax.axhline(value * scale, linestyle=style, color=color, label=kind)
+            if not math.isnan(lo):
+                ax.axhspan(lo * scale, hi * scale, color=color, alpha=0.12)
+        if len(x):
+            y = np.array([p[name]["value"] for p in curve["points"]], float) * scale
+            lo, hi = (np.array([p[name]["ci95"][j] for p in curve["points"]], float) * scale for j in (0, 1))
+            bars = np.nan_to_num(np.maximum([y - lo, hi - y], 0.0))
+            ax.errorbar(x, y, yerr=bars, marker="o", capsize=3, color="black", label="CPN")
+            ax.set_xscale("log")
+            ax.set_xticks(x, [str(int(v)) for v in x])
+            ax.minorticks_off()
+        ax.set_title(f"learning curve: {label}")
+        ax.set_xlabel("training scenes")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
 
 
 def _value(v: float | None) -> float:
@@ -712,6 +771,30 @@ def _comparisons_table(comparisons: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def _curve_table(curve: dict[str, Any] | None) -> list[str]:
+    """Markdown of the learning curve: a row per checkpoint by its training scenes, then the
+    baselines, each metric with its 95% interval."""
+    if curve is None:
+        return []
+    lines = [
+        "",
+        "## Learning curve (CPN checkpoints against the scenes they trained on)",
+        "",
+        "Each metric over all cells of an evaluation, 95% interval (Wilson for the rates, bootstrap over "
+        "the scenes for AS and pair AP)."
+        + ("" if curve["same_scenes"] else " **These evaluations do not hold the same scenes.**"),
+        "",
+        "| scorer | training scenes | " + " | ".join(label for _, label, _ in CURVE_METRICS) + " | sha256 |",
+        "|---|---|" + "---|" * len(CURVE_METRICS) + "---|",
+    ]
+    rows = [("CPN", str(p["train_scenes"]), p, p["sha256"][:16]) for p in curve["points"]]
+    rows += [(kind, "–", b, "–") for kind, b in curve["baselines"].items()]
+    for name, scenes, values, digest in rows:
+        cells = [_interval(values[m], 1 if scale == 100.0 else 3, scale) for m, _, scale in CURVE_METRICS]
+        lines.append("| " + " | ".join([name, scenes, *cells, digest]) + " |")
+    return lines + [f"- not on the curve: {why}" for why in curve["skipped"]]
+
+
 def _nan_to_none(value: Any) -> Any:
     """JSON has no NaN: undefined values (an empty cell's rates) become null."""
     if isinstance(value, float) and math.isnan(value):
@@ -728,16 +811,17 @@ def write_report(directories: list[Path], out: Path) -> tuple[str, list[Path]]:
     Markdown and the paths."""
     summaries = [evaluation_summary(Path(d)) for d in directories]
     comparisons = [compare(a, b) for a, b in itertools.combinations(summaries, 2)]
+    curve = learning_curve(summaries)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    text = markdown(summaries, comparisons)
+    text = markdown(summaries, comparisons, curve)
     (out / "report.md").write_text(text)
     data = json.dumps(
-        _nan_to_none({"evaluations": summaries, "comparisons": comparisons}),
+        _nan_to_none({"evaluations": summaries, "comparisons": comparisons, "learning_curve": curve}),
         indent=1,
         sort_keys=True,
         allow_nan=False,
     )
     (out / "report.json").write_text(data + "\n")
-    png = plot(summaries, out / "report.png")
+    png = plot(summaries, out / "report.png", curve)
     return text, [out / "report.md", out / "report.json", png]
