@@ -47,11 +47,19 @@ from datagen.evaluation.scene_model import (
     rotation_angles,
     settle,
 )
-from datagen.evaluation.scorers import AnalyticScorer, RandomScorer, make_scorer, scorer_identity
+from datagen.evaluation.scorers import (
+    AnalyticScorer,
+    AntipodalScorer,
+    RandomScorer,
+    antipodal_score,
+    make_scorer,
+    scorer_identity,
+)
 
 __all__ = [
     "ATTEMPT_REASONS",
     "AnalyticScorer",
+    "AntipodalScorer",
     "Attempt",
     "CURVE_METRICS",
     "DetectParams",
@@ -73,6 +81,7 @@ __all__ = [
     "Scorer",
     "Settled",
     "TrueScene",
+    "antipodal_score",
     "attempt_at",
     "attempt_key",
     "bootstrap_interval",

@@ -35,6 +35,7 @@ from datagen.evaluation.detect import (
     UNKNOWN,
     DetectParams,
     detect_grasp,
+    feasible_limits,
     free_states,
     grasp_depths,
     gripper_points,
@@ -136,10 +137,7 @@ def free_check_agreement(directories: list[Path], max_poses: int = 1500) -> dict
                     params = replace(params, unknown_margin=value)
                 states = free_states(tsdf, weight, voxel, params)
                 free, unknown = state_counts(states, frames, local, origin, voxel, detect.outside)
-                allowed = int(np.floor((1.0 - detect.min_free_fraction) * n_points + 1e-9))
-                limit = (
-                    int(np.floor(params.max_unknown_fraction * n_points + 1e-9)) if rule == "bounded" else 0
-                )
+                allowed, limit = feasible_limits(params, n_points)
                 states_of[label].append((n_points - free - unknown <= allowed) & (unknown <= limit))
             # what the unknown points of these poses truly were
             raw = free_states(tsdf, weight, voxel, replace(detect, unknown="bounded"))

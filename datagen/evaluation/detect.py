@@ -18,8 +18,10 @@ The steps (`DetectParams` holds every threshold; each step is timed into `Detect
    an observed one at or above 0, placed by linear interpolation between the two (the authors stop
    at the nearer sample). A sample is observed when the 8 voxels it reads have weight > 0: the jump
    from inside (-1) into the never-observed core of a thick object is no exit.
-3. ``score``: the scorer's quality [0, 1] of every pair, best first (ties in surface order). Which
-   pairs are checked (``selection``):
+3. ``score``: the scorer's quality [0, 1] of every pair, best first (ties in surface order). A
+   scorer whose ``score`` takes ``reachable`` gets `reach_check`'s coarse form of step 4's free
+   check as a function of the pairs (voxel coordinates) it scores. Which pairs are checked
+   (``selection``):
    - ``ranked`` (the default): rounds of ``max_pairs`` pairs in score order until a round has a
      free pose, at most ``pair_budget`` pairs (0: all); of that round, the poses of the pairs
      scoring ≥ ``keep_ratio`` × the best pair with a free pose are kept;
@@ -77,10 +79,12 @@ __all__ = [
     "Grasp",
     "Scorer",
     "detect_grasp",
+    "feasible_limits",
     "fingertip_reach",
     "free_states",
     "grasp_depths",
     "pose_frames",
+    "reach_check",
     "state_counts",
     "to_voxel",
     "tsdf_contact_pairs",
@@ -96,12 +100,19 @@ FREE, OCCUPIED, UNKNOWN = 0, 1, 2
 _POSE_BLOCK = 256
 # Points of the first, coarse pass of the collision test: every _COARSE_STRIDE-th one.
 _COARSE_STRIDE = 8
+# The reach check a scorer may ask for (`reach_check`): every _REACH_ANGLE_STRIDE-th approach of
+# the detection's, every _REACH_POINT_STRIDE-th gripper point. On the 32 kept volumes of the
+# quickstart evaluation it costs ~0.1 s a scene for every pair, where the full check costs 2-10 s.
+_REACH_ANGLE_STRIDE = 4
+_REACH_POINT_STRIDE = 32
 
 
 class Scorer(Protocol):
     """Grasp quality of contact pairs: ``score(tsdf [X,Y,Z], p1_voxel [N,3], p2_voxel [N,3]) -> [N]``
     in [0, 1], contacts in voxel coordinates (voxel centres at integers, see `to_voxel`). A
-    ``score`` that also takes ``observed`` gets the observed mask [X,Y,Z] bool (weight > 0)."""
+    ``score`` that also takes ``observed`` gets the observed mask [X,Y,Z] bool (weight > 0); one
+    that takes ``reachable`` gets ``reachable(p1_voxel, p2_voxel) -> [N] bool``, the detection's
+    own free check in coarse form (`reach_check`)."""
 
     def score(self, tsdf: np.ndarray, p1_voxel: np.ndarray, p2_voxel: np.ndarray) -> np.ndarray: ...
 
@@ -207,13 +218,21 @@ def detect_grasp(
     p1, p2 = tsdf_contact_pairs(tsdf, weight, origin, voxel, p, counts=counts, timings=timings)
     if not len(p1):
         return none
+    with timed(timings, "collision"):
+        states = free_states(tsdf, weight, voxel, p)
+
+    def reachable(p1_voxel: np.ndarray, p2_voxel: np.ndarray) -> np.ndarray:
+        corner = np.asarray(origin, np.float64)
+        a, b = ((np.asarray(v, np.float64) + 0.5) * voxel + corner for v in (p1_voxel, p2_voxel))
+        return reach_check(states, corner, voxel, gripper, a, b, p)
+
     with timed(timings, "score"):
-        scores = _scores(scorer, tsdf, weight, to_voxel(p1, origin, voxel), to_voxel(p2, origin, voxel))
+        scores = _scores(
+            scorer, tsdf, weight, to_voxel(p1, origin, voxel), to_voxel(p2, origin, voxel), reachable
+        )
         order = np.lexsort((np.arange(len(scores)), -scores))  # best first, ties in surface order
         p1, p2, scores = p1[order], p2[order], scores[order]
         size, limit = _rounds(scores, p)
-    with timed(timings, "collision"):
-        states = free_states(tsdf, weight, voxel, p)
     frames, openings, pose_pair = np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0, np.int64)
     start = 0
     while start < limit and not len(frames):
@@ -351,11 +370,19 @@ def _second_contacts(
 
 
 def _scores(
-    scorer: Scorer, tsdf: np.ndarray, weight: np.ndarray, p1_voxel: np.ndarray, p2_voxel: np.ndarray
+    scorer: Scorer,
+    tsdf: np.ndarray,
+    weight: np.ndarray,
+    p1_voxel: np.ndarray,
+    p2_voxel: np.ndarray,
+    reachable: Any,
 ) -> np.ndarray:
     """Step 3: the scorer's qualities [N], checked to be N finite values in [0, 1]; a scorer
-    whose `score` takes `observed` gets the observed mask (weight > 0) too."""
-    extra = {"observed": weight > 0} if "observed" in inspect.signature(scorer.score).parameters else {}
+    whose `score` takes `observed` gets the observed mask (weight > 0) too, one that takes
+    `reachable` the coarse free check (`reach_check`) of pairs in voxel coordinates."""
+    wants = inspect.signature(scorer.score).parameters
+    extra = {"observed": weight > 0} if "observed" in wants else {}
+    extra |= {"reachable": reachable} if "reachable" in wants else {}
     scores = np.asarray(scorer.score(tsdf, p1_voxel, p2_voxel, **extra), np.float64).reshape(-1)
     if scores.shape != (len(p1_voxel),) or not np.isfinite(scores).all():
         raise ValueError(f"scorer {type(scorer).__name__} must return {len(p1_voxel)} finite scores")
@@ -480,6 +507,58 @@ def state_counts(
     return free, unknown
 
 
+def feasible_limits(p: DetectParams, n_points: int) -> tuple[int, int]:
+    """(points that may read occupied, points that may read unknown) of a feasible pose of
+    `n_points` gripper points (step 4)."""
+    allowed = int(np.floor((1.0 - p.min_free_fraction) * n_points + 1e-9))
+    unknown = int(np.floor(p.max_unknown_fraction * n_points + 1e-9)) if p.unknown == "bounded" else 0
+    return allowed, unknown
+
+
+def _coarse_pass(
+    states: np.ndarray,
+    frames: np.ndarray,
+    openings: np.ndarray,
+    origin: np.ndarray,
+    voxel: float,
+    gripper: Gripper,
+    p: DetectParams,
+    stride: int,
+) -> np.ndarray:
+    """Poses [M] bool that may be feasible: those whose every `stride`-th gripper point leaves
+    room for the rule (step 4) over all points. Exact as a discard: a pose it refuses already has
+    more occupied or unknown points than a feasible pose may hold. Frames [M,4,4], openings [M]."""
+    closed, slide = gripper_points(gripper, p.point_spacing)
+    n_points = len(closed)
+    allowed, unknown_allowed = feasible_limits(p, n_points)
+    coarse = np.arange(0, n_points, stride)
+    local = closed[coarse] + openings.astype(np.float32)[:, None, None] * slide[coarse]
+    free, unknown = state_counts(states, frames, local, origin, voxel, p.outside)
+    return (len(coarse) - free - unknown <= allowed) & (unknown <= unknown_allowed)
+
+
+def reach_check(
+    states: np.ndarray,
+    origin: np.ndarray,
+    voxel: float,
+    gripper: Gripper,
+    p1: np.ndarray,
+    p2: np.ndarray,
+    p: DetectParams,
+) -> np.ndarray:
+    """Whether each pair [N] (contacts p1, p2 [N,3], m, world frame) may have a free pose: any of
+    every `_REACH_ANGLE_STRIDE`-th of its approaches, at every depth, passes `_coarse_pass` on
+    every `_REACH_POINT_STRIDE`-th gripper point. A pair it refuses has no free pose at those
+    approaches; one it accepts may still have none (the detection's full check decides)."""
+    if not len(p1):
+        return np.zeros(0, bool)
+    angles = max(1, p.num_angles // _REACH_ANGLE_STRIDE)
+    frames, pair = pose_frames(p1, p2, angles, grasp_depths(gripper, p))
+    openings = gripper.opening(np.linalg.norm(p2 - p1, axis=1))[pair]
+    passed = _coarse_pass(states, frames, openings, origin, voxel, gripper, p, _REACH_POINT_STRIDE)
+    return np.bincount(pair[passed], minlength=len(p1)) > 0
+
+
 def _free_poses(
     states: np.ndarray,
     origin: np.ndarray,
@@ -495,16 +574,12 @@ def _free_poses(
     n_points = len(closed)
     openings = gripper.opening(np.linalg.norm(p2 - p1, axis=1))
     frames, pair = pose_frames(p1, p2, p.num_angles, grasp_depths(gripper, p))
-    allowed = int(np.floor((1.0 - p.min_free_fraction) * n_points + 1e-9))  # points that may be occupied
-    unknown_allowed = int(np.floor(p.max_unknown_fraction * n_points + 1e-9)) if p.unknown == "bounded" else 0
+    allowed, unknown_allowed = feasible_limits(p, n_points)
     opening = openings[pair].astype(np.float32)[:, None, None]
-    # A coarse pass over every _COARSE_STRIDE-th point discards, exactly, the poses that have more
-    # occupied or unknown points than allowed already there; the survivors are counted over all.
-    coarse = np.arange(0, n_points, _COARSE_STRIDE)
-    free, unknown = state_counts(
-        states, frames, closed[coarse] + opening * slide[coarse], origin, voxel, p.outside
+    # the coarse pass discards exactly; its survivors are counted over all points
+    survivors = np.flatnonzero(
+        _coarse_pass(states, frames, openings[pair], origin, voxel, gripper, p, _COARSE_STRIDE)
     )
-    survivors = np.flatnonzero((len(coarse) - free - unknown <= allowed) & (unknown <= unknown_allowed))
     full = np.zeros(len(frames), np.int64)
     full_unknown = np.full(len(frames), n_points, np.int64)
     for s in range(0, len(survivors), _POSE_BLOCK):

@@ -10,7 +10,11 @@ Specs (an evaluation manifest's ``evaluation.scorer``):
 - ``analytic``: no network. The paper's antipodal score s = cos α1 · cos α2 (§5.1) with the TSDF's
   own normals at the contacts (`datagen.scenes.tsdf.fit_normals`: a linear fit to the unclipped voxels
   around each), outward at p1 facing -g and at p2 facing g, g = (p2 - p1)/|p2 - p1|; negative
-  cosines count 0.
+  cosines count 0; times ½ where the detection's coarse free check (`detect.reach_check`) finds no
+  approach of the pair that may be free. A true-good pair is antipodal *and* has a free pose, and
+  the CPN's labels ask both (mining's pattern 2); on the quickstart evaluation's kept volumes the
+  antipodal score alone gave a pair AP of 0.61, with the reach check 0.84 (docs/design.md).
+- ``antipodal``: the antipodal score alone (the analytic scorer without the reach check).
 - ``random``: uniform scores in [0, 1) from the attempt's own generator.
 - ``cpn:PATH``: a checkpoint of the trainer, through ``datagen.cpn.load(PATH, device)`` (needs the
   ``train`` extra); PATH relative to the manifest's folder (to the working directory when the
@@ -40,21 +44,44 @@ from datagen.evaluation.detect import Scorer
 from datagen.pipeline.shards import file_sha256
 from datagen.scenes.tsdf import fit_normals
 
-__all__ = ["SCORER_DOMAIN", "AnalyticScorer", "RandomScorer", "make_scorer", "scorer_identity"]
+__all__ = [
+    "SCORER_DOMAIN",
+    "AnalyticScorer",
+    "AntipodalScorer",
+    "RandomScorer",
+    "antipodal_score",
+    "make_scorer",
+    "scorer_identity",
+]
 
 # The seed domain of a random scorer in the evaluate stage: SeedSequence(seed, SCORER_DOMAIN, key).
 SCORER_DOMAIN = "evaluate.scorer"
 
 
+def antipodal_score(tsdf: np.ndarray, p1_voxel: np.ndarray, p2_voxel: np.ndarray) -> np.ndarray:
+    """max(0, -n1·g) · max(0, n2·g) [N] of pairs in voxel coordinates, normals fitted to `tsdf`."""
+    g = np.asarray(p2_voxel, np.float64) - np.asarray(p1_voxel, np.float64)
+    g /= np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
+    cos1 = -(fit_normals(tsdf, p1_voxel)[0] * g).sum(axis=1)
+    cos2 = (fit_normals(tsdf, p2_voxel)[0] * g).sum(axis=1)
+    return np.clip(cos1, 0.0, 1.0) * np.clip(cos2, 0.0, 1.0)
+
+
 class AnalyticScorer:
-    """The antipodal score of each pair from the TSDF's normals (module docstring)."""
+    """The antipodal score of each pair from the TSDF's normals, halved where the detection's
+    coarse free check finds no approach that may be free (module docstring)."""
+
+    def score(
+        self, tsdf: np.ndarray, p1_voxel: np.ndarray, p2_voxel: np.ndarray, reachable: Any
+    ) -> np.ndarray:
+        return antipodal_score(tsdf, p1_voxel, p2_voxel) * (1.0 + reachable(p1_voxel, p2_voxel)) / 2.0
+
+
+class AntipodalScorer:
+    """The antipodal score alone (module docstring)."""
 
     def score(self, tsdf: np.ndarray, p1_voxel: np.ndarray, p2_voxel: np.ndarray) -> np.ndarray:
-        g = np.asarray(p2_voxel, np.float64) - np.asarray(p1_voxel, np.float64)
-        g /= np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-12)
-        cos1 = -(fit_normals(tsdf, p1_voxel)[0] * g).sum(axis=1)
-        cos2 = (fit_normals(tsdf, p2_voxel)[0] * g).sum(axis=1)
-        return np.clip(cos1, 0.0, 1.0) * np.clip(cos2, 0.0, 1.0)
+        return antipodal_score(tsdf, p1_voxel, p2_voxel)
 
 
 class RandomScorer:
@@ -69,14 +96,14 @@ class RandomScorer:
 
 def _split(spec: str) -> tuple[str, str]:
     kind, _, rest = spec.partition(":")
-    if kind in ("analytic", "random") and not rest:
+    if kind in ("analytic", "antipodal", "random") and not rest:
         return kind, ""
     if kind == "cpn" and rest:
         return "cpn", rest
-    if kind and rest and kind not in ("analytic", "random", "cpn"):
+    if kind and rest and kind not in ("analytic", "antipodal", "random", "cpn"):
         return "module", spec
     raise ManifestError(
-        f"scorer {spec!r}: expected 'analytic', 'random', 'cpn:PATH' or 'package.module:Class'"
+        f"scorer {spec!r}: expected 'analytic', 'antipodal', 'random', 'cpn:PATH' or 'package.module:Class'"
     )
 
 
@@ -112,13 +139,15 @@ def scorer_identity(spec: str, base_dir: Path, device: str = "") -> dict[str, An
     taken from `base_dir`; raises ManifestError for a bad spec, a missing, unreadable or damaged
     checkpoint or a missing `datagen.cpn`, before any work."""
     kind, rest = _split(spec)
-    if kind == "analytic":
+    if kind in ("analytic", "antipodal"):
         formula = "max(0, -n1.g) * max(0, n2.g), g = (p2 - p1)/|p2 - p1|"
         normals = (
             "datagen.scenes.tsdf.fit_normals: linear least squares over the 4x4x4 voxels, |tsdf| < 0.999"
         )
         params = {"formula": formula, "normals": normals, "sigma_voxels": 1.0}
-        return {"kind": "analytic", "name": "analytic", "parameters": params}
+        if kind == "analytic":
+            params["formula"] += ", times (1 + r)/2, r: any approach may be free (detect.reach_check)"
+        return {"kind": kind, "name": kind, "parameters": params}
     if kind == "random":
         params = {"distribution": "uniform [0, 1)", "generator": "SeedSequence(seed, 'evaluate.scorer', key)"}
         return {"kind": "random", "name": "random", "parameters": params}
@@ -164,6 +193,8 @@ def make_scorer(identity: dict[str, Any], rng: np.random.Generator) -> Scorer:
     kind = identity["kind"]
     if kind == "analytic":
         return AnalyticScorer()
+    if kind == "antipodal":
+        return AntipodalScorer()
     if kind == "random":
         return RandomScorer(rng)
     if kind == "cpn":

@@ -12,16 +12,19 @@ from datagen.evaluation.detect import (
     OCCUPIED,
     UNKNOWN,
     DetectParams,
+    _free_poses,
     detect_grasp,
     fingertip_reach,
     free_states,
     grasp_depths,
     gripper_points,
     pose_frames,
+    reach_check,
+    to_voxel,
     tsdf_contact_pairs,
 )
 from datagen.evaluation.metrics import MetricParams, TrueScene
-from datagen.evaluation.scorers import AnalyticScorer, RandomScorer
+from datagen.evaluation.scorers import AnalyticScorer, RandomScorer, antipodal_score
 from datagen.geometry.primitives import primitive_mesh
 from datagen.geometry.tray import FLOOR_Z
 from datagen.grasps.collision import collides_fcl
@@ -177,7 +180,7 @@ def test_analytic_scores_of_the_box_faces_are_near_one(box_scene):
     normal = fit_normals(tsdf, voxel[None])[0][0]
     assert normal @ pose[:3, 0] > 0.99
     opposite = voxel - pose[:3, 0] * BOX[0] / p.voxel_size
-    assert AnalyticScorer().score(tsdf, voxel[None], opposite[None])[0] > 0.97
+    assert antipodal_score(tsdf, voxel[None], opposite[None])[0] > 0.97
 
 
 def test_analytic_detection_on_a_single_box_is_antipodal_and_collision_free(box_scene):
@@ -368,6 +371,45 @@ def test_ranked_finds_the_free_pair_below_colliding_best_pairs():
     permille = detect_grasp(*volume, {"selection": "top_permille", "top_permille": 3.0})
     n = permille.counts["pairs"]
     assert permille.counts["checked_pairs"] == max(1, int(np.ceil(0.003 * n)))
+
+
+def test_reach_check_and_the_analytic_scorer_know_the_box_that_leaves_no_room():
+    """The 7.8 cm box A of the test above leaves the open fingers no room, box B has free poses.
+    The reach check refuses no pair that the full free check would accept at its approaches, and
+    accepts some of B's; the analytic scorer halves the pairs it refuses, and the ranked
+    detection finds B in its first round; a scorer taking `reachable` gets the same check."""
+    big, small = ((-0.05, 0.0, FLOOR_Z + 0.025), (0.078, 0.078, 0.05)), ((0.07, 0.0, FLOOR_Z + 0.025), BOX)
+    tsdf, weight = box_volume([big, small])
+    params = DetectParams()
+    p1, p2 = tsdf_contact_pairs(tsdf, weight, ORIGIN, VOXEL, params)
+    states = free_states(tsdf, weight, VOXEL, params)
+    reach = reach_check(states, ORIGIN, VOXEL, GRIPPER, p1, p2, params)
+    on_b = (p1[:, 0] > 0.04) & (p2[:, 0] > 0.04)
+    assert reach[on_b].any()
+    # every pair with a free pose at the reach check's 8 approaches is one it accepts
+    eight = DetectParams(num_angles=params.num_angles // 4)
+    _, _, free_pair = _free_poses(states, ORIGIN, VOXEL, GRIPPER, p1, p2, eight, {"feasible_poses": 0})
+    assert len(free_pair) and reach[np.unique(free_pair)].all()
+    v1, v2 = to_voxel(p1, ORIGIN, VOXEL), to_voxel(p2, ORIGIN, VOXEL)
+    np.testing.assert_allclose(
+        AnalyticScorer().score(
+            tsdf, v1, v2, lambda a, b: reach_check(states, ORIGIN, VOXEL, GRIPPER, p1, p2, params)
+        ),
+        antipodal_score(tsdf, v1, v2) * np.where(reach, 1.0, 0.5),
+    )
+    detection = detect_grasp(tsdf, weight, ORIGIN, VOXEL, AnalyticScorer(), GRIPPER, {"selection": "ranked"})
+    assert (
+        detection.grasp is not None and detection.grasp.pose[0, 3] > 0.04 and detection.counts["rounds"] == 1
+    )
+    seen = []
+
+    class Reaching:
+        def score(self, tsdf, p1_voxel, p2_voxel, reachable):
+            seen.append(reachable(p1_voxel, p2_voxel))
+            return np.full(len(p1_voxel), 0.5)
+
+    detect_grasp(tsdf, weight, ORIGIN, VOXEL, Reaching(), GRIPPER)
+    np.testing.assert_array_equal(seen[0], reach)
 
 
 def test_three_state_free_check_on_hand_made_volumes():
