@@ -250,6 +250,10 @@ def test_shipped_train_config_is_valid():
     assert config["model"] == {"unobserved_negative": True, "smooth_variance": 0.7}
     medium = load_train_config(REPO / "manifests" / "train-medium.toml")
     assert medium["train"]["batch_volumes"] == 8 and medium["speed"] == config["speed"]  # defaults
+    curve = load_train_config(REPO / "manifests" / "train-curve.toml")
+    assert (curve["train"]["epochs"], curve["train"]["batch_volumes"]) == (6, 4) and curve["model"] == config[
+        "model"
+    ]
 
 
 def test_two_gloo_processes_under_torchrun_end_with_identical_parameters(dataset, tmp_path):
