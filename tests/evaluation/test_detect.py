@@ -24,7 +24,13 @@ from datagen.evaluation.detect import (
     tsdf_contact_pairs,
 )
 from datagen.evaluation.metrics import MetricParams, TrueScene
-from datagen.evaluation.scorers import AnalyticScorer, RandomScorer, antipodal_score
+from datagen.evaluation.scorers import (
+    AnalyticScorer,
+    RandomScorer,
+    antipodal_score,
+    make_scorer,
+    scorer_identity,
+)
 from datagen.geometry.primitives import primitive_mesh
 from datagen.geometry.tray import FLOOR_Z
 from datagen.grasps.collision import collides_fcl
@@ -410,6 +416,17 @@ def test_reach_check_and_the_analytic_scorer_know_the_box_that_leaves_no_room():
 
     detect_grasp(tsdf, weight, ORIGIN, VOXEL, Reaching(), GRIPPER)
     np.testing.assert_array_equal(seen[0], reach)
+
+
+def test_the_antipodal_spec_is_the_analytic_score_without_the_reach_check(tmp_path):
+    tsdf, weight = box_volume([((0.0, 0.0, FLOOR_Z + 0.03), BOX)])
+    p1, p2 = tsdf_contact_pairs(tsdf, weight, ORIGIN, VOXEL, DetectParams())
+    v1, v2 = to_voxel(p1, ORIGIN, VOXEL), to_voxel(p2, ORIGIN, VOXEL)
+    identity = scorer_identity("antipodal", tmp_path)
+    assert identity["kind"] == "antipodal" and "reach_check" not in identity["parameters"]["formula"]
+    assert "reach_check" in scorer_identity("analytic", tmp_path)["parameters"]["formula"]
+    scorer = make_scorer(identity, np.random.default_rng(0))
+    np.testing.assert_array_equal(scorer.score(tsdf, v1, v2), antipodal_score(tsdf, v1, v2))
 
 
 def test_three_state_free_check_on_hand_made_volumes():

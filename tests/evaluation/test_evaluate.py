@@ -301,7 +301,7 @@ def test_a_failure_is_one_line_in_status_and_its_traceback_in_the_log(tiny, tmp_
 def test_bad_evaluation_manifests_are_refused_before_any_work(tiny, tmp_path):
     cases = [
         ("scorer_name = 1\n", "unknown key 'evaluation.scorer_name'"),
-        ('scorer = "nonsense"\n', "expected 'analytic', 'random'"),
+        ('scorer = "nonsense"\n', "expected 'analytic', 'antipodal', 'random'"),
         ('scorer = "cpn:missing.pt"\n', "no checkpoint at"),
         ('sets = ["kitchen"]\n', "not among the object sets"),
     ]
