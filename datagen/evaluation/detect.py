@@ -102,7 +102,7 @@ _POSE_BLOCK = 256
 _COARSE_STRIDE = 8
 # The reach check a scorer may ask for (`reach_check`): every _REACH_ANGLE_STRIDE-th approach of
 # the detection's, every _REACH_POINT_STRIDE-th gripper point. On the 32 kept volumes of the
-# quickstart evaluation it costs ~0.1 s a scene for every pair, where the full check costs 2-10 s.
+# quickstart evaluation it costs 0.13 CPU-s a scene for every pair (the full check: 2-10 s).
 _REACH_ANGLE_STRIDE = 4
 _REACH_POINT_STRIDE = 32
 
