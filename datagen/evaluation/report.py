@@ -356,7 +356,10 @@ def markdown(
     details."""
     names = [s["scorer"]["name"] for s in summaries]
     labels = [_label(s, names) for s in summaries]
-    lines = _table1(summaries, labels) + _table2(summaries, labels) + _comparisons_table(list(comparisons))
+    named = {s["directory"]: label for s, label in zip(summaries, labels, strict=True)}
+    lines = (
+        _table1(summaries, labels) + _table2(summaries, labels) + _comparisons_table(list(comparisons), named)
+    )
     lines += _curve_table(curve)
     for summary, label in zip(summaries, labels, strict=True):
         lines += _details(summary, label)
@@ -730,9 +733,10 @@ def compare(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
     return head | {"same_scenes": True, "cells": cells, "overall": overall}
 
 
-def _comparisons_table(comparisons: list[dict[str, Any]]) -> list[str]:
+def _comparisons_table(comparisons: list[dict[str, Any]], named: dict[str, str]) -> list[str]:
     """Markdown of the pairwise comparisons: per cell and overall, each metric's difference a − b
-    with its interval (bootstrap) and p-value."""
+    with its interval (bootstrap) and p-value; `named`: each evaluation's label by directory (its
+    scorer, with the directory where two share a scorer)."""
     if not comparisons:
         return []
     lines = [
@@ -757,7 +761,7 @@ def _comparisons_table(comparisons: list[dict[str, Any]]) -> list[str]:
         return f"{text} (p {'< 0.001' if p < 0.001 else '= ' + _fmt(p, 3)})"
 
     for comparison in comparisons:
-        label = f"{comparison['a']} − {comparison['b']}"
+        label = f"{named[comparison['a_dir']]} − {named[comparison['b_dir']]}"
         if not comparison["same_scenes"]:
             lines.append(
                 f"| {label} | not the same scenes (seed, scene or objects differ): not compared |||||||| "

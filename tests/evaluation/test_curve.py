@@ -116,6 +116,7 @@ def test_report_draws_the_learning_curve_from_the_evaluations(tmp_path):
             assert point[name] == summary["overall"][name]
     text = (out / "report.md").read_text()
     assert "## Learning curve (CPN checkpoints against the scenes they trained on)" in text
+    assert "| cpn (cpn5) − cpn (cpn10) | all |" in text  # comparisons name evaluations of one scorer apart
     section = text.split("## Learning curve")[1].split("\n## ")[0].splitlines()
     rows = [line for line in section if line.startswith("| CPN | ")]
     assert [int(r.split(" | ")[1]) for r in rows] == xs
