@@ -136,7 +136,9 @@ def free_check_agreement(directories: list[Path], max_poses: int = 1500) -> dict
                 if rule == "near_surface":
                     params = replace(params, unknown_margin=value)
                 states = free_states(tsdf, weight, voxel, params)
-                free, unknown = state_counts(states, frames, local, origin, voxel, detect.outside)
+                free, unknown = state_counts(
+                    states, frames, closed, slide, openings, origin, voxel, detect.outside
+                )
                 allowed, limit = feasible_limits(params, n_points)
                 states_of[label].append((n_points - free - unknown <= allowed) & (unknown <= limit))
             # what the unknown points of these poses truly were

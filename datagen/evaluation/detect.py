@@ -98,8 +98,8 @@ OUTSIDE = ("tray", "above", "free", "occupied")
 FREE, OCCUPIED, UNKNOWN = 0, 1, 2
 # Poses per block of the collision test (bounds its memory: block × points × 3 float32).
 _POSE_BLOCK = 256
-# Points of the first, coarse pass of the collision test: every _COARSE_STRIDE-th one.
-_COARSE_STRIDE = 8
+# Points of the coarse passes of the collision test, in turn: every 64th, then every 8th one.
+_COARSE_STRIDES = (64, 8)
 # The reach check a scorer may ask for (`reach_check`): every _REACH_ANGLE_STRIDE-th approach of
 # the detection's, every _REACH_POINT_STRIDE-th gripper point. On the 32 kept volumes of the
 # quickstart evaluation it costs 0.13 CPU-s a scene for every pair (the full check: 2-10 s).
@@ -464,24 +464,30 @@ def free_states(tsdf: np.ndarray, weight: np.ndarray, voxel: float, p: DetectPar
 def state_counts(
     states: np.ndarray,
     frames: np.ndarray,
-    local: np.ndarray,
+    closed: np.ndarray,
+    slide: np.ndarray,
+    openings: np.ndarray,
     origin: np.ndarray,
     voxel: float,
     outside: str,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Points [P] reading free and unknown, per pose: frames [M,4,4], points in each pose's grasp
-    frame [M,P,3]; a point outside the volume reads free or occupied by the `outside` rule."""
+    """Points [P] reading free and unknown, per pose: frames [M,4,4], openings [M] (m); the
+    points of pose m in its grasp frame are closed + openings[m] · slide ([P,3] float32 each,
+    `gripper_points`); a point outside the volume reads free or occupied by the `outside` rule.
+    The points are placed a block of poses at a time, so memory stays at a block's."""
     shape = np.asarray(states.shape)
     top = np.float32(origin[2] + shape[2] * voxel)
     flat = states.reshape(-1)
     lo = origin.astype(np.float32)
+    opening = np.asarray(openings).astype(np.float32)[:, None, None]
     free = np.empty(len(frames), np.int64)
     unknown = np.empty(len(frames), np.int64)
     for s in range(0, len(frames), _POSE_BLOCK):
         block = slice(s, s + _POSE_BLOCK)
         rot = frames[block, :3, :3].astype(np.float32)
         shift = frames[block, :3, 3].astype(np.float32)
-        x, y, z = local[block, :, 0], local[block, :, 1], local[block, :, 2]
+        local = closed + opening[block] * slide
+        x, y, z = local[..., 0], local[..., 1], local[..., 2]
         # one world axis at a time: the same sums as einsum("mij,mpj->mpi"), four times faster
         world = [
             rot[:, None, i, 0] * x + rot[:, None, i, 1] * y + rot[:, None, i, 2] * z + shift[:, None, i]
@@ -498,7 +504,7 @@ def state_counts(
         elif outside == "tray":
             # the tray is known: its open interior (over the inclined walls too) and the space
             # above its walls are free, its walls and base are not
-            point = np.stack(world, axis=-1)[~inside]
+            point = np.stack([w[~inside] for w in world], axis=-1)  # only the points outside
             state[~inside] = np.where(
                 inside_tray(point, footprint=False) | (point[:, 2] > WALL_TOP_Z), FREE, OCCUPIED
             )
@@ -532,8 +538,9 @@ def _coarse_pass(
     n_points = len(closed)
     allowed, unknown_allowed = feasible_limits(p, n_points)
     coarse = np.arange(0, n_points, stride)
-    local = closed[coarse] + openings.astype(np.float32)[:, None, None] * slide[coarse]
-    free, unknown = state_counts(states, frames, local, origin, voxel, p.outside)
+    free, unknown = state_counts(
+        states, frames, closed[coarse], slide[coarse], openings, origin, voxel, p.outside
+    )
     return (len(coarse) - free - unknown <= allowed) & (unknown <= unknown_allowed)
 
 
@@ -575,18 +582,18 @@ def _free_poses(
     openings = gripper.opening(np.linalg.norm(p2 - p1, axis=1))
     frames, pair = pose_frames(p1, p2, p.num_angles, grasp_depths(gripper, p))
     allowed, unknown_allowed = feasible_limits(p, n_points)
-    opening = openings[pair].astype(np.float32)[:, None, None]
-    # the coarse pass discards exactly; its survivors are counted over all points
-    survivors = np.flatnonzero(
-        _coarse_pass(states, frames, openings[pair], origin, voxel, gripper, p, _COARSE_STRIDE)
-    )
+    # coarse passes discard exactly, the sparsest first; the survivors are counted over all points
+    survivors = np.arange(len(frames))
+    for stride in _COARSE_STRIDES:
+        keep = _coarse_pass(
+            states, frames[survivors], openings[pair[survivors]], origin, voxel, gripper, p, stride
+        )
+        survivors = survivors[keep]
     full = np.zeros(len(frames), np.int64)
     full_unknown = np.full(len(frames), n_points, np.int64)
-    for s in range(0, len(survivors), _POSE_BLOCK):
-        rows = survivors[s : s + _POSE_BLOCK]
-        full[rows], full_unknown[rows] = state_counts(
-            states, frames[rows], closed + opening[rows] * slide, origin, voxel, p.outside
-        )
+    full[survivors], full_unknown[survivors] = state_counts(
+        states, frames[survivors], closed, slide, openings[pair[survivors]], origin, voxel, p.outside
+    )
     feasible = (n_points - full - full_unknown <= allowed) & (full_unknown <= unknown_allowed)
     counts["feasible_poses"] += int(feasible.sum())
     if not feasible.any():
