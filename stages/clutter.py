@@ -91,7 +91,7 @@ def process(work: WorkItem, ctx: ItemContext) -> Item:
     result = clutter_round(
         specs,
         kept,
-        dropped["meshes"],
+        dropped["surfaces"],
         dropped["poses"],
         observe,
         detect,

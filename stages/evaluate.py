@@ -66,7 +66,7 @@ def process(work: WorkItem, ctx: ItemContext) -> Item:
     timings |= detection.timings
     kept = [object_of[k] for k in scene["keys"]]
     with timed(timings, "metrics"):
-        truth = TrueScene(scene["meshes"], scene["poses"])
+        truth = TrueScene(scene["surfaces"], scene["poses"])
         attrs, datasets = measure_grasp(truth, gripper, detection.grasp, kept, p)
     with timed(timings, "pair_truth"):
         datasets |= pair_truth(truth, gripper, detection, detect, MetricParams(**p["metrics"]))
@@ -90,7 +90,7 @@ def process(work: WorkItem, ctx: ItemContext) -> Item:
                     grasp.opening,
                     setup.params,
                     setup.protocol,
-                    TrueScene(scene["meshes"], settled.poses),
+                    TrueScene(scene["surfaces"], settled.poses),
                     setup.gripper,
                 )
         execution = execution_record(settled, attempt, kept)

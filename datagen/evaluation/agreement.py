@@ -96,7 +96,9 @@ def _scene(record: Record, item: dict[str, Any]) -> tuple[TrueScene, o3d.t.geome
     meshes = []
     for k in keys:
         obj = read_item(record, "objects", k)["datasets"]
-        meshes.append(trimesh.Trimesh(obj["vertices"], obj["faces"], process=False))
+        surface = "surface/" if "surface/faces" in obj else ""  # the same surface in fewer faces
+        vertices, faces = obj[f"{surface}vertices"], obj[f"{surface}faces"]
+        meshes.append(trimesh.Trimesh(vertices, faces, process=False))
     truth = TrueScene(meshes, item["datasets"]["object_poses"])
     tray = tray_mesh()
     caster = raycasting_scene(*((m.vertices, m.faces) for m in truth.posed), (tray.vertices, tray.faces))

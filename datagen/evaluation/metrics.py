@@ -1,7 +1,10 @@
 """A detected grasp against the true scene (paper §5.1, Table 1): antipodal score (AS) and collisions (CFR).
 
-The truth is the scene's geometry, not its TSDF: the objects' analysis meshes at their settled
-poses, the tray and the ground (`datagen.scenes.labels.ground_mesh`), world frame, metres.
+The truth is the scene's geometry, not its TSDF: the objects' closed surfaces at their settled
+poses (the surface the views render: the analysis mesh, or the same surface before remeshing
+bisected its edges, where the objects shard stores one: 17k faces against 650k in a 20-mesh
+scene, and the whole-scene python-fcl BVH of the per-pair truth costs ~13 µs a face), the tray
+and the ground (`datagen.scenes.labels.ground_mesh`), world frame, metres.
 
 - AS: along the grasp's closing line (the frame's y axis through its origin; the callers pass the
   frame at the contacts' midpoint, `Grasp.contact_frame`, where the hand was drawn back), from outside each
@@ -68,7 +71,8 @@ def _fcl_object(model: fcl.BVHModel, pose: np.ndarray | None = None) -> fcl.Coll
 
 
 class TrueScene:
-    """The ground truth of a scene: object meshes [K] (object frame) at poses [K,4,4] object → world."""
+    """The ground truth of a scene: objects' closed surfaces [K] (object frame) at poses [K,4,4]
+    object → world."""
 
     def __init__(self, meshes: list[trimesh.Trimesh], poses: np.ndarray):
         self.meshes = list(meshes)

@@ -93,7 +93,7 @@ def run_benchmark(clutter: tuple[int, ...] = (5, 20), scenes: int = 2) -> dict[s
                 )
             with timed(timings, "pair_truth"):
                 pairs = pair_truth(
-                    TrueScene(dropped["meshes"], settled.poses),
+                    TrueScene(dropped["surfaces"], settled.poses),
                     setup.gripper,
                     detection,
                     detect,
@@ -105,7 +105,7 @@ def run_benchmark(clutter: tuple[int, ...] = (5, 20), scenes: int = 2) -> dict[s
             reason = "no grasp"
             if grasp is not None:
                 with timed(timings, "metrics"):
-                    truth = TrueScene(dropped["meshes"], settled.poses)
+                    truth = TrueScene(dropped["surfaces"], settled.poses)
                     truth.antipodal(grasp.contact_frame, grasp.opening, MetricParams(**p["metrics"]))
                     truth.collisions(setup.gripper, grasp.pose, grasp.opening)
                 with timed(timings, "execute"):
