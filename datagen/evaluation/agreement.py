@@ -35,11 +35,10 @@ from datagen.evaluation.detect import (
     UNKNOWN,
     DetectParams,
     detect_grasp,
+    detection_poses,
     feasible_limits,
     free_states,
-    grasp_depths,
     gripper_points,
-    pose_frames,
     state_counts,
 )
 from datagen.evaluation.metrics import TrueScene
@@ -84,8 +83,8 @@ def _judged(
     if not checked:
         return None
     p1, p2 = detection.p1[:checked], detection.p2[:checked]
-    frames, pair = pose_frames(p1, p2, detect.num_angles, grasp_depths(gripper, detect))
-    openings = gripper.opening(np.linalg.norm(p2 - p1, axis=1))[pair]
+    frames, pair, openings = detection_poses(gripper, p1, p2, detect)
+    openings = openings[pair]
     rows = np.unique(np.rint(np.linspace(0, len(frames) - 1, min(max_poses, len(frames)))).astype(np.int64))
     return detect, frames[rows], openings[rows], pair[rows]
 

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from datagen.evaluation.detect import Detection, DetectParams, Grasp, grasp_depths, pose_frames
+from datagen.evaluation.detect import Detection, DetectParams, Grasp, detection_poses
 from datagen.evaluation.execute import (
     Attempt,
     Settled,
@@ -118,8 +118,7 @@ def pair_truth(
     p1, p2 = detection.p1[rows], detection.p2[rows]
     axis = p2 - p1
     axis /= np.maximum(np.linalg.norm(axis, axis=1, keepdims=True), 1e-12)
-    openings = gripper.opening(np.linalg.norm(p2 - p1, axis=1))
-    frames, _ = pose_frames(p1, p2, detect.num_angles, grasp_depths(gripper, detect))
+    frames, _, openings = detection_poses(gripper, p1, p2, detect)
     return {
         "pair_index": detection.surface_index[rows].astype(np.int32),
         "pair_scores": detection.scores[rows].astype(np.float32),

@@ -423,6 +423,16 @@ def grasp_depths(gripper: Gripper, p: DetectParams) -> np.ndarray:
     return np.linspace(0.0, deepest, p.depth_steps) if p.depth_steps > 1 else np.zeros(1)
 
 
+def detection_poses(
+    gripper: Gripper, p1: np.ndarray, p2: np.ndarray, p: DetectParams, num_angles: int | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The detection's poses of the pairs with contacts p1, p2 [N,3] (m, world frame): frames
+    [N·D·A,4,4] and the pair of each (`pose_frames` at `num_angles`, default `p.num_angles`, and
+    `grasp_depths`), and each pair's opening [N] (m)."""
+    frames, pair = pose_frames(p1, p2, num_angles or p.num_angles, grasp_depths(gripper, p))
+    return frames, pair, gripper.opening(np.linalg.norm(p2 - p1, axis=1))
+
+
 def pose_frames(
     p1: np.ndarray, p2: np.ndarray, num_angles: int, depths: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -560,9 +570,8 @@ def reach_check(
     if not len(p1):
         return np.zeros(0, bool)
     angles = max(1, p.num_angles // _REACH_ANGLE_STRIDE)
-    frames, pair = pose_frames(p1, p2, angles, grasp_depths(gripper, p))
-    openings = gripper.opening(np.linalg.norm(p2 - p1, axis=1))[pair]
-    passed = _coarse_pass(states, frames, openings, origin, voxel, gripper, p, _REACH_POINT_STRIDE)
+    frames, pair, openings = detection_poses(gripper, p1, p2, p, angles)
+    passed = _coarse_pass(states, frames, openings[pair], origin, voxel, gripper, p, _REACH_POINT_STRIDE)
     return np.bincount(pair[passed], minlength=len(p1)) > 0
 
 
@@ -579,8 +588,7 @@ def _free_poses(
     """Step 4: the kept poses' frames [M,4,4], openings [M] and pairs [M], in pair order."""
     closed, slide = gripper_points(gripper, p.point_spacing)
     n_points = len(closed)
-    openings = gripper.opening(np.linalg.norm(p2 - p1, axis=1))
-    frames, pair = pose_frames(p1, p2, p.num_angles, grasp_depths(gripper, p))
+    frames, pair, openings = detection_poses(gripper, p1, p2, p)
     allowed, unknown_allowed = feasible_limits(p, n_points)
     # coarse passes discard exactly, the sparsest first; the survivors are counted over all points
     survivors = np.arange(len(frames))
