@@ -46,6 +46,7 @@ from datagen.evaluation.scorers import SCORER_DOMAIN, make_scorer
 from datagen.geometry.raycast import raycasting_scene
 from datagen.geometry.tray import tray_mesh
 from datagen.grasps.gripper import load_gripper
+from datagen.objects import stored_surface
 from datagen.pipeline.record import Record
 from datagen.seeding import item_rng
 from datagen.tools.show import read_item
@@ -95,9 +96,8 @@ def _scene(record: Record, item: dict[str, Any]) -> tuple[TrueScene, o3d.t.geome
     meshes = []
     for k in keys:
         obj = read_item(record, "objects", k)["datasets"]
-        surface = "surface/" if "surface/faces" in obj else ""  # the same surface in fewer faces
-        vertices, faces = obj[f"{surface}vertices"], obj[f"{surface}faces"]
-        meshes.append(trimesh.Trimesh(vertices, faces, process=False))
+        surface = stored_surface(obj) or (obj["vertices"], obj["faces"])
+        meshes.append(trimesh.Trimesh(*surface, process=False))
     truth = TrueScene(meshes, item["datasets"]["object_poses"])
     tray = tray_mesh()
     caster = raycasting_scene(*((m.vertices, m.faces) for m in truth.posed), (tray.vertices, tray.faces))

@@ -1,7 +1,13 @@
 """Object sets, mesh preparation (load, clean, close, remesh), convex decomposition and its
 fidelity, and the objects-shard item (paper §4; docs/design.md §6.1)."""
 
-from datagen.objects.build import ObjectParams, build_object, object_record, prepare_object
+from datagen.objects.build import (
+    ObjectParams,
+    build_object,
+    object_record,
+    prepare_object,
+    stored_surface,
+)
 from datagen.objects.decomposition import (
     Decomposition,
     Fidelity,
@@ -51,6 +57,7 @@ __all__ = [
     "prepare_object",
     "pybullet_data_dir",
     "sorted_extents",
+    "stored_surface",
     "unpack_parts",
     "vhacd_parts",
 ]

@@ -24,6 +24,15 @@ from datagen.pipeline.shards import file_sha256
 from datagen.schemas import section_defaults, table_values
 
 
+def stored_surface(datasets: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray] | None:
+    """(vertices [S,3], faces [G,3]) of the surface an objects-shard item stores beside its
+    analysis mesh (`object_record`: the same surface in fewer faces, what the scenes render), or
+    None where it stores none (the analysis mesh is then that surface)."""
+    if "surface/faces" not in datasets:
+        return None
+    return datasets["surface/vertices"], datasets["surface/faces"]
+
+
 def object_record(
     mesh: trimesh.Trimesh,
     *,

@@ -16,6 +16,7 @@ import numpy as np
 import trimesh
 
 from datagen.geometry.tray import tray_mesh
+from datagen.objects.build import stored_surface
 from datagen.objects.decomposition import unpack_parts
 from datagen.pipeline.stage import Inputs
 from datagen.scenes.cameras import (
@@ -81,7 +82,7 @@ def scene_object(inputs: Inputs, key: str) -> dict[str, Any]:
         "key": key,
         "vertices": ds["vertices"],
         "faces": ds["faces"],
-        "surface": (ds["surface/vertices"], ds["surface/faces"]) if "surface/faces" in ds else None,
+        "surface": stored_surface(ds),
         "parts": unpack_parts(ds["convex_parts/vertices"], ds["convex_parts/offsets"]),
         "primitive": json.loads(attrs["primitive"]) if attrs["primitive"] else None,
         "mass": attrs["mass"],
