@@ -42,7 +42,7 @@ def volume_logits(
     """Logits [N] of pairs (p1, p2) [N,3] (voxel coordinates) on one transformed volume [1,1,X,Y,Z]."""
     size = torch.tensor(volume.shape[2:], dtype=torch.float32, device=volume.device)
     with torch.autocast(volume.device.type, dtype=torch.bfloat16, enabled=autocast):
-        levels = model.features(volume)
+        levels = model.finish(model.features(volume), 2 * len(p1))
         out = [
             model.pair_logits(levels, p1[None, i : i + chunk], p2[None, i : i + chunk], size)[0].float()
             for i in range(0, len(p1), chunk)

@@ -21,6 +21,14 @@ Coordinates: contacts are continuous voxel coordinates of the input volume [X,Y,
 same normalised point 2c/(n-1) - 1 (grid_sample, align_corners=True): corner centres map to each
 level's corner centres, the geometry the decoder's align_corners upsampling gives its levels.
 Points beyond the corner centres read the border.
+
+The full-resolution level x7 is computed whole only for many pairs: it has no norm after dec7's
+upsampling, so its value at a point depends on the 4×4×4 upsampled voxels around it only, and for
+fewer points than 1/128 of the voxels (a training step's 512 pairs per volume; `finish` decides)
+`pair_logits` applies the upsampling and the last convolution there (`sample_last_level`), the same numbers as
+sampling the dense level to rounding. That leaves out the step's largest tensors (x7 and its
+upsampled input, 8 × 1.6 M values each on 128×128×96, and their gradients): a float32
+channels-last step's CPU time per volume fell from 0.70 to 0.39 s.
 """
 
 from __future__ import annotations
@@ -57,6 +65,37 @@ def sample_features(volume: torch.Tensor, coords: torch.Tensor, size: torch.Tens
     return out[:, :, :, 0, 0]
 
 
+# The 4×4×4 voxels around a point's cell whose upsampled values x7's 3×3×3 convolution reads at the
+# cell's 8 corners, as offsets from its lower corner.
+_PATCH = torch.stack(torch.meshgrid(*[torch.arange(-1.0, 3.0)] * 3, indexing="ij"), -1).reshape(-1, 3)
+
+
+def sample_last_level(
+    half: torch.Tensor, conv: nn.Conv3d, coords: torch.Tensor, size: torch.Tensor
+) -> torch.Tensor:
+    """Trilinear samples [B,C,N] at `coords` [B,N,3] (voxel coordinates of the `size` grid) of
+    `conv(upsample×2(half))`, x7, from `half` [B,C,X/2,Y/2,Z/2] (corner-aligned, as `sample_features`
+    reads the dense level), computed on each point's 4×4×4 neighbourhood: the upsampled voxels
+    around its cell, zero beyond the volume as the convolution pads, then `conv` without padding
+    at the cell's 8 corners and their trilinear blend. Points beyond the corner centres read the
+    border."""
+    top = size - 1
+    p = torch.minimum(coords.clamp(min=0), top)
+    corner = torch.minimum(p.floor(), top - 1)  # the cell's lower corner; a point on the top face blends at 1
+    frac = p - corner
+    batch, n, _ = coords.shape
+    patch = corner[:, :, None, :] + _PATCH.to(coords.device)  # [B,N,64,3]
+    inside = ((patch >= 0) & (patch <= top)).all(-1).reshape(batch, 1, n * 64)
+    up = sample_features(half, patch.reshape(batch, n * 64, 3), size) * inside  # the upsampled voxels
+    channels = up.shape[1]
+    up = up.reshape(batch, channels, n, 4, 4, 4).transpose(1, 2).reshape(batch * n, channels, 4, 4, 4)
+    corners = F.conv3d(up, conv.weight, conv.bias)  # [B*N,C,2,2,2]: x7 at the cell's corners
+    f = frac.reshape(batch * n, 3).to(corners.dtype)
+    wx, wy, wz = (torch.stack([1 - f[:, a], f[:, a]], 1) for a in range(3))
+    out = torch.einsum("pcijk,pi,pj,pk->pc", corners, wx, wy, wz)
+    return out.reshape(batch, n, channels).transpose(1, 2)
+
+
 class CPN(nn.Module):
     """Contact point network: `forward(tsdf [B,1,X,Y,Z], p1 [B,N,3], p2 [B,N,3]) -> logits [B,N]`."""
 
@@ -84,7 +123,8 @@ class CPN(nn.Module):
         )
 
     def features(self, tsdf: torch.Tensor) -> list[torch.Tensor]:
-        """The decoder levels [x4 (1/8), x5 (1/4), x6 (1/2), x7 (full)] of `tsdf` [B,1,X,Y,Z]."""
+        """The decoder levels [x4 (1/8), x5 (1/4), x6 (1/2), x7 before its upsampling and last
+        convolution (1/2)] of `tsdf` [B,1,X,Y,Z]; `pair_logits` finishes x7 at the pairs."""
         if tsdf.dim() != 5 or tsdf.shape[1] != 1 or any(n % DIVISOR for n in tsdf.shape[2:]):
             raise ValueError(
                 f"CPN input must be [B, 1, X, Y, Z], X, Y, Z multiples of {DIVISOR}; got {list(tsdf.shape)}"
@@ -95,15 +135,32 @@ class CPN(nn.Module):
         x4 = self.dec4(self.enc4(e3))
         x5 = self.dec5(torch.cat([x4, e3], 1))
         x6 = self.dec6(torch.cat([x5, e2], 1))
-        x7 = self.dec7(torch.cat([x6, e1], 1))
-        return [x4, x5, x6, x7]
+        x7_half = self.dec7[0](torch.cat([x6, e1], 1))
+        return [x4, x5, x6, x7_half]
+
+    def finish(self, levels: list[torch.Tensor], points: int) -> list[torch.Tensor]:
+        """`levels` of `features` ready for `pair_logits` to score `points` contacts per volume on
+        them: x7 computed whole (dec7's upsampling and last convolution) where they are more than
+        1/128 of the voxels (a scene's candidates), as one neighbourhood per point then costs more."""
+        *coarse, half = levels
+        if points * len(_PATCH) * 2 <= half[0, 0].numel() * 8:
+            return levels
+        return [*coarse, self.dec7[1:](half)]
 
     def pair_logits(
         self, levels: list[torch.Tensor], p1: torch.Tensor, p2: torch.Tensor, size: torch.Tensor
     ) -> torch.Tensor:
         """Logits [B,N] of the pairs (p1, p2) [B,N,3] (voxel coordinates of a `size` grid) on `levels`."""
-        features = torch.cat([sample_features(level, p, size) for p in (p1, p2) for level in levels], 1)
-        batch, channels, pairs = features.shape
+        points = torch.cat([p1, p2], 1)  # one sampling per level: each zero-fills a gradient of its size
+        *dense, last = levels
+        sampled = [sample_features(level, points, size) for level in dense]
+        if last.shape[2:] == levels[2].shape[2:]:  # x7 not yet finished (`features`): at the points
+            sampled.append(sample_last_level(last, self.dec7[2], points, size))
+        else:  # finished whole (`finish`)
+            sampled.append(sample_features(last, points, size))
+        pairs = p1.shape[1]
+        features = torch.cat([s[..., :pairs] for s in sampled] + [s[..., pairs:] for s in sampled], 1)
+        batch, channels, _ = features.shape
         return self.head(features.transpose(1, 2).reshape(-1, channels)).reshape(batch, pairs)
 
     def forward(self, tsdf: torch.Tensor, p1: torch.Tensor, p2: torch.Tensor) -> torch.Tensor:

@@ -8,7 +8,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from datagen.cpn.inference import Scorer  # noqa: E402
-from datagen.cpn.model import CPN, NUM_PARAMETERS, sample_features  # noqa: E402
+from datagen.cpn.model import CPN, NUM_PARAMETERS, sample_features, sample_last_level  # noqa: E402
 from datagen.cpn.precision import average_precision, pair_metrics  # noqa: E402
 from datagen.cpn.train import pair_loss  # noqa: E402
 from datagen.cpn.transform import InputTransform, augment, gaussian_kernel  # noqa: E402
@@ -31,7 +31,7 @@ def test_output_shapes_for_a_batch_of_volumes_and_pairs():
         (3, 64, 4, 4, 2),
         (3, 32, 8, 8, 4),
         (3, 16, 16, 16, 8),
-        (3, 8, 32, 32, 16),
+        (3, 8, 16, 16, 8),  # x7 before its upsampling and last convolution, applied at the pairs
     ]
     with pytest.raises(ValueError, match="multiples of 16"):
         model.features(torch.zeros(1, 1, 32, 32, 20))
@@ -53,6 +53,28 @@ def test_sampler_reads_the_voxel_coordinate_it_is_given():
         coarse = coarse.expand([s // 4 for s in SHAPE])[None, None]
         expected = coords[0, :, axis] * (n - 1) / (SHAPE[axis] - 1)
         np.testing.assert_allclose(sample_features(coarse, coords, size)[0, 0], expected, atol=1e-4)
+
+
+def test_the_last_level_at_the_pairs_is_the_dense_level_sampled():
+    # x7 finished on each point's 4x4x4 neighbourhood equals x7 computed whole (dec7's upsampling
+    # and convolution, zero-padded) and sampled, inside, on the corner centres, on the top faces and
+    # beyond them (the border), and so do the gradients it passes back.
+    torch.manual_seed(0)
+    model = CPN()
+    size = torch.tensor(SHAPE, dtype=torch.float32)
+    points = torch.rand(2, 40, 3) * (size - 1)
+    points[0, :6] = torch.tensor(
+        [[0, 0, 0], [31, 31, 15], [31, 0, 15], [-3, 40, 7.5], [30.5, 31, 15], [0.2, 31, 14.9]]
+    )
+    half = model.features(torch.rand(2, 1, *SHAPE) * 2 - 1)[3].detach().requires_grad_()
+    dense = sample_features(model.dec7[1:](half), points, size)
+    sparse = sample_last_level(half, model.dec7[2], points, size)
+    assert sparse.shape == (2, 8, 40)
+    torch.testing.assert_close(sparse, dense, rtol=1e-5, atol=1e-5)
+    weights = torch.randn_like(dense)
+    (g_dense,) = torch.autograd.grad((dense * weights).sum(), half)
+    (g_sparse,) = torch.autograd.grad((sparse * weights).sum(), half)
+    torch.testing.assert_close(g_sparse, g_dense, rtol=1e-5, atol=1e-5)
 
 
 def test_input_transform_marks_unobserved_voxels_and_smooths():

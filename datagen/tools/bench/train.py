@@ -404,7 +404,7 @@ def bench(
     high = torch.tensor(shape, dtype=torch.float32) - 1
     q1, q2 = ((torch.rand(many, 3) * high).to(device) for _ in range(2))
     with torch.no_grad():
-        levels = model.features(x)
+        levels = model.finish(model.features(x), 2 * many)
         size = torch.tensor(shape, dtype=torch.float32, device=device)
         head_s = _timed(lambda: model.pair_logits(levels, q1[None], q2[None], size), device, repeat)
     lines.append(
