@@ -1,5 +1,6 @@
-"""How a training step runs on one kind of device: memory format, bf16 autocast, torch.compile and
-intra-op threads (the [speed] table of schemas/train.v1.json, one sub-table per device kind).
+"""How a training step runs on one kind of device: memory format, bf16 autocast, torch.compile,
+intra-op threads and loader workers (the [speed] table of schemas/train.v1.json, one sub-table per
+device kind).
 
 None of these change what is learned beyond rounding: channels-last reorders the same sums, bf16
 autocast rounds the forward's convolution operands to 8 mantissa bits (the loss, GroupNorm and the
@@ -31,6 +32,7 @@ class StepSpeed:
     bf16: bool
     compile: bool
     threads: int  # 0: the usable CPUs
+    workers: int  # DataLoader worker processes where train.workers is -1
 
     @classmethod
     def of(cls, speed: dict[str, Any], device: torch.device) -> StepSpeed:
@@ -58,4 +60,5 @@ class StepSpeed:
 
 CPU_DEFAULT = StepSpeed(**section_defaults("speed.cpu", "train"))
 CUDA_DEFAULT = StepSpeed(**section_defaults("speed.cuda", "train"))
-FLOAT32 = StepSpeed(channels_last=False, bf16=False, compile=False, threads=0)  # the reference step
+# the reference step
+FLOAT32 = StepSpeed(channels_last=False, bf16=False, compile=False, threads=0, workers=0)

@@ -172,8 +172,16 @@ def _config_changes(saved: dict[str, Any], given: dict[str, Any]) -> list[str]:
     ]
 
 
-# What a resumed run may change in its config: more epochs, and when it checkpoints.
-_FREE_ON_RESUME = ("train.epochs", "train.checkpoint_every", "train.checkpoint_minutes")
+def _with_defaults(defaults: dict[str, Any], saved: dict[str, Any]) -> dict[str, Any]:
+    """`saved` (a checkpoint's config) with the keys it lacks, at any depth, from `defaults`."""
+    return {
+        key: _with_defaults(value, saved.get(key, {})) if isinstance(value, dict) else saved.get(key, value)
+        for key, value in defaults.items()
+    }
+
+
+# What a resumed run may change in its config: more epochs, when it checkpoints, how it loads.
+_FREE_ON_RESUME = ("train.epochs", "train.checkpoint_every", "train.checkpoint_minutes", "train.workers")
 
 
 def parameters_sha256(state: dict[str, torch.Tensor]) -> str:
@@ -231,8 +239,7 @@ def train(
                 f"{data_hash[:16]}; --finetune starts from its weights on this dataset instead"
             )
         if given is None:  # keys added to the schema since the checkpoint (e.g. [speed]) take their defaults
-            defaults = load_train_config(None)
-            config = {part: {**defaults[part], **checkpoint["config"].get(part, {})} for part in defaults}
+            config = _with_defaults(load_train_config(None), checkpoint["config"])
             changed = []
         elif finetune:  # a new optimisation, but the weights were trained on this input transform
             changed = _config_changes(checkpoint["config"], {"model": given["model"]})
@@ -488,7 +495,7 @@ def _epoch_loader(s: _Session, at: _Position) -> tuple[DataLoader, int]:
         s.train_set,
         batch_size=s.per_process,
         sampler=order[at.epoch_step * s.per_process : steps * s.per_process],
-        num_workers=t["workers"],
+        num_workers=s.speed.workers if t["workers"] < 0 else t["workers"],
         pin_memory=s.dev.type == "cuda",
     )
     return loader, steps

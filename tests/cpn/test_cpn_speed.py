@@ -62,6 +62,10 @@ def test_the_default_config_picks_a_step_per_device_kind():
     assert StepSpeed.of(speed, torch.device("cuda", 0)) == StepSpeed(**speed["cuda"])
     assert CPU_DEFAULT.intra_op_threads(processes=64) == 1  # never below one thread
     assert replace(CPU_DEFAULT, threads=3).intra_op_threads(processes=2) == 3
+    # the loader: in the training process on a CPU (a worker takes the step's cores), one worker on
+    # CUDA; train.workers (-1 by default) overrides both
+    assert (CPU_DEFAULT.workers, StepSpeed.of(speed, torch.device("cuda", 0)).workers) == (0, 1)
+    assert load_train_config(None)["train"]["workers"] == -1
 
 
 def test_a_crop_keeps_every_drawn_contact_and_its_voxel(tmp_path):

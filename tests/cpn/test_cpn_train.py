@@ -94,6 +94,24 @@ trainer.train(sys.argv[1], sys.argv[2], sys.argv[3], progress=False)
 """
 
 
+def test_loader_workers_change_no_loss_and_a_resumed_run_may_change_them(dataset, tmp_path):
+    # Every pair draw comes from the sample's own generator, so the items a worker process draws are
+    # those the training process would; an old checkpoint's config (no speed.*.workers) resumes too.
+    config = _config(tmp_path)  # workers = 0
+    train(dataset, tmp_path / "full", config, progress=False)
+    train(dataset, tmp_path / "cut", config, progress=False, stop_after_step=3)
+    checkpoint = load_checkpoint(tmp_path / "cut" / "last.pt")
+    for kind in ("cpu", "cuda"):
+        del checkpoint["config"]["speed"][kind]["workers"]
+    torch.save(checkpoint, tmp_path / "cut" / "last.pt")
+    assert train(dataset, tmp_path / "cut", resume=True, progress=False, stop_after_step=4)["step"] == 4
+    one_worker = tmp_path / "one-worker.toml"
+    one_worker.write_text(config.read_text().replace("workers = 0", "workers = 1"))
+    train(dataset, tmp_path / "cut", one_worker, resume=True, progress=False)
+    np.testing.assert_allclose(_steps(tmp_path / "cut"), _steps(tmp_path / "full"), rtol=0, atol=1e-6)
+    assert load_checkpoint(tmp_path / "cut" / "last.pt")["config"]["train"]["workers"] == 1
+
+
 def test_a_kill_inside_the_first_epoch_resumes_from_the_timed_checkpoint(dataset, tmp_path, capsys):
     # checkpoint_minutes this small makes every step's end due, with no sleeping: the first timed
     # checkpoint follows step 1 of the 2 of epoch 1, long before any epoch's end.

@@ -342,7 +342,7 @@ def _fed(dataset: Any, speed: StepSpeed, batch: int, steps: int, device: torch.d
     return (
         f"  the chosen step fed from the dataset ({batch} volumes x {steps} steps, its own volumes): "
         f"{alone:.2f} volumes/s on a batch in memory; DataLoader 0 workers {rates[0]:.2f}, 1 worker "
-        f"{rates[1]:.2f} volumes/s (config train.workers)"
+        f"{rates[1]:.2f} volumes/s (config speed.<device>.workers)"
     )
 
 
