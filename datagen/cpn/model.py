@@ -138,12 +138,13 @@ class CPN(nn.Module):
         x7_half = self.dec7[0](torch.cat([x6, e1], 1))
         return [x4, x5, x6, x7_half]
 
-    def finish(self, levels: list[torch.Tensor], points: int) -> list[torch.Tensor]:
+    def finish(self, levels: list[torch.Tensor], points: int | None = None) -> list[torch.Tensor]:
         """`levels` of `features` ready for `pair_logits` to score `points` contacts per volume on
         them: x7 computed whole (dec7's upsampling and last convolution) where they are more than
-        1/128 of the voxels (a scene's candidates), as one neighbourhood per point then costs more."""
+        1/128 of the voxels (a scene's candidates), as one neighbourhood per point then costs more,
+        or always where `points` is None."""
         *coarse, half = levels
-        if points * len(_PATCH) * 2 <= half[0, 0].numel() * 8:
+        if points is not None and points * len(_PATCH) * 2 <= half[0, 0].numel() * 8:
             return levels
         return [*coarse, self.dec7[1:](half)]
 

@@ -105,14 +105,15 @@ def test_bench_train_prints_the_baseline_the_chosen_step_and_their_ratio(tmp_pat
     out = bench(str(dataset), batch=1, pairs=8, repeat=1, shape=(32, 32, 32), compile=False, fed_steps=1)
     rate = r"([\d.]+) volumes/s"
     baseline = re.search(
-        r"baseline step float32, default memory format, 1 thread: \d+ ms/volume, " + rate, out
+        r"baseline step float32, default memory format, 1 thread, x7 whole: \d+ ms/volume, " + rate, out
     )
     chosen = re.search(r"chosen step \(.*?; config \[speed\]\): \d+ ms/volume, " + rate, out)
     speed_up = re.search(r"speed-up ([\d.]+)× \(chosen ([\d.]+) volumes/s against baseline ([\d.]+)", out)
     assert baseline and chosen and speed_up, out
     assert float(speed_up[2]) == float(chosen[1]) and float(speed_up[3]) == float(baseline[1])
     assert float(speed_up[1]) == pytest.approx(float(chosen[1]) / float(baseline[1]), abs=0.06)
-    for lever in ("channels-last 3D", "bf16 autocast", "oneDNN off", "intra-op threads", "crop 32x32x16"):
+    levers = ("x7 finished at the pairs", "channels-last 3D", "bf16 autocast", "oneDNN off")
+    for lever in (*levers, "intra-op threads", "crop 32x32x16"):
         assert re.search(
             rf"  {lever}.*x baseline \(\d+ CPU-ms/volume\) \| forward \d+ ms/volume, raw Conv3d stack \d+",
             out,
@@ -126,7 +127,8 @@ def test_bench_train_on_cuda_times_the_papers_step_in_float32_bf16_and_compiled(
     from datagen.tools.bench.train import SHAPE as PAPER_SHAPE
 
     levers = bench_levers("cuda", PAPER_SHAPE, cores=16, compile=True)
-    assert [lever.shape for lever in levers] == [PAPER_SHAPE] * len(levers) == [(128, 128, 96)] * 5
+    assert [lever.shape for lever in levers] == [PAPER_SHAPE] * len(levers) == [(128, 128, 96)] * 6
+    assert levers[0].whole_x7 and not levers[1].whole_x7 and not levers[-1].whole_x7  # as the trainer
     steps = [(lever.speed.bf16, lever.speed.compile) for lever in levers]
     assert steps[0] == (False, False) and (True, False) in steps and (True, True) in steps
     assert levers[-1].speed == StepSpeed.of(load_train_config(None)["speed"], torch.device("cuda"))

@@ -4,11 +4,12 @@ Measured in one run, on the CPUs this process was given (`taskset` chooses them)
 in CPU time of this process (all its threads), which other work on a shared machine does not
 inflate for one thread as it inflates wall time:
 - data loading (the torch Dataset's item: read, pair draw, observed mask) per volume;
-- the baseline step (float32, default memory format, one intra-op thread: input transform,
-  forward, backward, Adam with 512 pairs per volume), then each lever of `datagen.cpn.speed` and
-  of the data alone on top of it: channels-last 3D, bf16 autocast, both, oneDNN off (the
-  fallback convolutions, to show what oneDNN gives), intra-op threads = the CPUs given,
-  torch.compile, a crop of the volume; each row with the model's forward and the raw Conv3d stack
+- the baseline step (float32, default memory format, one intra-op thread, the full-resolution
+  level x7 computed whole: input transform, forward, backward, Adam with 512 pairs per volume),
+  then each lever alone on top of it: x7 finished at the pairs only (`CPN.pair_logits`, as the
+  trainer runs it), the levers of `datagen.cpn.speed` (channels-last 3D, bf16 autocast, both,
+  oneDNN off: the fallback convolutions, to show what oneDNN gives; intra-op threads = the CPUs
+  given; torch.compile) and a crop of the volume; each row with the model's forward and the raw Conv3d stack
   (the same convolutions on inputs of the same shapes, F.conv3d only) under the same lever;
 - the chosen step (the config's defaults for this device, schemas/train.v1.json [speed]) and its
   `speed-up N.N×` over the baseline, per core too;
@@ -103,6 +104,20 @@ class _Lever:
     speed: StepSpeed
     shape: tuple[int, int, int] = SHAPE
     onednn: bool = True
+    whole_x7: bool = True  # the full-resolution level computed whole (CPN.finish), not at the pairs
+
+
+class _WholeX7(torch.nn.Module):
+    """The CPN's forward with x7 computed whole and sampled, the step as it ran before the level was
+    finished at the pairs (the same numbers to rounding)."""
+
+    def __init__(self, model: CPN) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, tsdf: torch.Tensor, p1: torch.Tensor, p2: torch.Tensor) -> torch.Tensor:
+        size = torch.tensor(tsdf.shape[2:], dtype=p1.dtype, device=p1.device)
+        return self.model.pair_logits(self.model.finish(self.model.features(tsdf)), p1, p2, size)
 
 
 @contextmanager
@@ -167,7 +182,7 @@ def _measure(lever: _Lever, batch: int, pairs: int, repeat: int, device: torch.d
     b = _Batch.random(batch, pairs, lever.shape, device, seed=1)
     with _settings(lever):
         try:
-            net = lever.speed.prepare(model)
+            net = lever.speed.prepare(_WholeX7(model) if lever.whole_x7 else model)
             step = _step(net, model, lever.speed, b, device)
             started = time.perf_counter()
             step()
@@ -204,7 +219,10 @@ def bench_levers(kind: str, shape: tuple[int, int, int], cores: int, compile: bo
     chosen step (the config's defaults for the kind) last; `compile` False leaves compile out."""
     one = replace(FLOAT32, threads=1)
     crop = crop_shape(shape)
-    levers = [_Lever("baseline step float32, default memory format, 1 thread", one, shape)]
+    levers = [
+        _Lever("baseline step float32, default memory format, 1 thread, x7 whole", one, shape),
+        _Lever("x7 finished at the pairs only", one, shape, whole_x7=False),
+    ]
     if kind == "cuda":
         levers += [
             _Lever("bf16 autocast", replace(one, bf16=True), shape),
@@ -227,7 +245,7 @@ def bench_levers(kind: str, shape: tuple[int, int, int], cores: int, compile: bo
         fast = replace(one, bf16=True, channels_last=True)
         levers.append(_Lever(f"{name} + channels-last 3D + bf16", fast, crop))
     chosen = CUDA_DEFAULT if kind == "cuda" else CPU_DEFAULT
-    return [*levers, _Lever(f"chosen step ({_describe(chosen, cores)})", chosen, shape)]
+    return [*levers, _Lever(f"chosen step ({_describe(chosen, cores)})", chosen, shape, whole_x7=False)]
 
 
 def _loss_agreement(batch: int, pairs: int, shape: tuple[int, int, int], device: torch.device) -> str:
