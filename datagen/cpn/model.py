@@ -25,10 +25,10 @@ Points beyond the corner centres read the border.
 The full-resolution level x7 is computed whole only for many pairs: it has no norm after dec7's
 upsampling, so its value at a point depends on the 4×4×4 upsampled voxels around it only, and for
 fewer points than 1/128 of the voxels (a training step's 512 pairs per volume; `finish` decides)
-`pair_logits` applies the upsampling and the last convolution there (`sample_last_level`), the same numbers as
-sampling the dense level to rounding. That leaves out the step's largest tensors (x7 and its
-upsampled input, 8 × 1.6 M values each on 128×128×96, and their gradients): a float32
-channels-last step's CPU time per volume fell from 0.70 to 0.39 s.
+`pair_logits` applies the upsampling and the last convolution there (`sample_last_level`), the
+same numbers as sampling the dense level, to rounding. That leaves out the step's largest tensors
+(x7 and its upsampled input, 8 × 1.6 M values each on 128×128×96) and their gradients: the float32
+step took 533 ms per volume on one thread against 1,201 with x7 whole (`datagen bench train`).
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ torch = pytest.importorskip("torch")
 from conftest import write_samples_dataset  # noqa: E402
 
 from datagen.cpn.model import CPN  # noqa: E402
-from datagen.cpn.speed import CPU_DEFAULT, FLOAT32, StepSpeed  # noqa: E402
+from datagen.cpn.speed import CPU_DEFAULT, FLOAT32, StepSpeed, usable_cpus  # noqa: E402
 from datagen.cpn.train import load_train_config, pair_loss, train  # noqa: E402
 from datagen.errors import DatagenError  # noqa: E402
 from datagen.loaders import crop_window, iter_samples, training_item  # noqa: E402
@@ -120,6 +120,9 @@ def test_bench_train_prints_the_baseline_the_chosen_step_and_their_ratio(tmp_pat
         ), lever
     assert re.search(r"relative difference: bf16 [\d.e+-]+, channels-last [\d.e+-]+, both [\d.e+-]+", out)
     assert "DataLoader 0 workers" in out and "data loading" in out
+    if usable_cpus() > 1:  # the per-core figure is the chosen step's on one thread
+        assert re.search(r"  the chosen step on 1 thread: \d+ ms/volume, " + rate, out)
+        assert "(the chosen step on 1 thread)" in speed_up.string
 
 
 def test_bench_train_on_cuda_times_the_papers_step_in_float32_bf16_and_compiled():

@@ -11,8 +11,8 @@ inflate for one thread as it inflates wall time:
   oneDNN off: the fallback convolutions, to show what oneDNN gives; intra-op threads = the CPUs
   given; torch.compile) and a crop of the volume; each row with the model's forward and the raw Conv3d stack
   (the same convolutions on inputs of the same shapes, F.conv3d only) under the same lever;
-- the chosen step (the config's defaults for this device, schemas/train.v1.json [speed]) and its
-  `speed-up N.N×` over the baseline, per core too;
+- the chosen step (the config's defaults for this device, schemas/train.v1.json [speed]), on one
+  thread too where it has several, and its `speed-up N.N×` over the baseline, per core too;
 - the loss of one fixed batch under bf16 and channels-last against float32, next to the spread of
   the float32 loss over pair draws of the same volumes (the loss's own run-to-run noise);
 - the scores of a crop against the whole volume, same weights and pairs;
@@ -43,6 +43,7 @@ from datagen.cpn.transform import InputTransform
 SHAPE = (128, 128, 96)
 PAPER_VOLUMES = 1036 * 50 * 24  # steps per epoch × epochs × volumes per step
 PAPER_BATCH = 24
+ONE_THREAD = "the chosen step on 1 thread"  # the per-core row where the chosen step has several
 
 
 def _sync(device: torch.device) -> None:
@@ -151,7 +152,9 @@ def _step(net: torch.nn.Module, model: CPN, speed: StepSpeed, b: _Batch, device:
     return run
 
 
-def _conv_stack(model: CPN, speed: StepSpeed, x: torch.Tensor, p: torch.Tensor) -> Callable[[], None]:
+def _conv_stack(
+    model: torch.nn.Module, speed: StepSpeed, x: torch.Tensor, p: torch.Tensor
+) -> Callable[[], None]:
     """The model's Conv3d layers alone, each on a random input of the shape (and memory format) it
     sees in a forward, under the lever's autocast."""
     shapes: list[tuple[torch.nn.Conv3d, torch.Size]] = []
@@ -182,7 +185,8 @@ def _measure(lever: _Lever, batch: int, pairs: int, repeat: int, device: torch.d
     b = _Batch.random(batch, pairs, lever.shape, device, seed=1)
     with _settings(lever):
         try:
-            net = lever.speed.prepare(_WholeX7(model) if lever.whole_x7 else model)
+            module = _WholeX7(model) if lever.whole_x7 else model
+            net = lever.speed.prepare(module)
             step = _step(net, model, lever.speed, b, device)
             started = time.perf_counter()
             step()
@@ -196,7 +200,7 @@ def _measure(lever: _Lever, batch: int, pairs: int, repeat: int, device: torch.d
         x = lever.speed.input(InputTransform()(b.tsdf, b.observed))
         with torch.no_grad(), lever.speed.autocast(device):
             forward_s = _timed(lambda: net(x, b.p1, b.p2), device, repeat)
-        raw_s = _timed(_conv_stack(model, lever.speed, x, b.p1), device, repeat)
+        raw_s = _timed(_conv_stack(module, lever.speed, x, b.p1), device, repeat)
     return {"step": step_s, "cpu": cpu_s, "first": first, "forward": forward_s, "raw": raw_s}
 
 
@@ -245,6 +249,8 @@ def bench_levers(kind: str, shape: tuple[int, int, int], cores: int, compile: bo
         fast = replace(one, bf16=True, channels_last=True)
         levers.append(_Lever(f"{name} + channels-last 3D + bf16", fast, crop))
     chosen = CUDA_DEFAULT if kind == "cuda" else CPU_DEFAULT
+    if kind == "cpu" and (chosen.threads or cores) > 1:
+        levers.append(_Lever(ONE_THREAD, replace(chosen, threads=1), shape, whole_x7=False))
     return [*levers, _Lever(f"chosen step ({_describe(chosen, cores)})", chosen, shape, whole_x7=False)]
 
 
@@ -404,9 +410,15 @@ def bench(
     best_m = results[-1][1]
     best = batch / best_m["step"] if "error" not in best_m else base
     threads = levers[-1].speed.threads or cores
+    single = [batch / m["step"] for lever, m in results if lever.name == ONE_THREAD and "error" not in m]
+    per_core = (
+        f"per core {single[0] / base:.1f}× (the chosen step on 1 thread)"
+        if single
+        else f"per core {best / threads / base:.1f}× on {threads} thread(s)"
+    )
     lines.append(
         f"  speed-up {best / base:.1f}× (chosen {best:.2f} volumes/s against baseline {base:.2f} volumes/s; "
-        f"per core {best / threads / base:.1f}× on {threads} thread(s))"
+        f"{per_core})"
     )
     lines.append(_loss_agreement(batch, pairs, shape, device))
     if not cuda:
