@@ -28,7 +28,7 @@ fewer points than 1/128 of the voxels (a training step's 512 pairs per volume; `
 `pair_logits` applies the upsampling and the last convolution there (`sample_last_level`), the
 same numbers as sampling the dense level, to rounding. That leaves out the step's largest tensors
 (x7 and its upsampled input, 8 × 1.6 M values each on 128×128×96) and their gradients: the float32
-step took 533 ms per volume on one thread against 1,201 with x7 whole (`datagen bench train`).
+step took 513 ms per volume on one thread against 1,149 with x7 whole (`datagen bench train`).
 """
 
 from __future__ import annotations
