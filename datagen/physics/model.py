@@ -169,7 +169,9 @@ def _add_hull(spec: mujoco.MjSpec, body: Any, name: str, vertices: np.ndarray, *
     return body.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name, **kw)
 
 
-def pad_geometry(pad: Box, rim_radius: float) -> tuple[Box, list[tuple[np.ndarray, np.ndarray]]]:
+def pad_geometry(
+    pad: Box, rim_radius: float, face_inset: float = 0.0
+) -> tuple[Box, list[tuple[np.ndarray, np.ndarray]]]:
     """The rounded pad: (core box, rim capsule axes [(start [3], end [3]), ...]), finger frame.
 
     The pad keeps the outline of `pad`. Its inner face (y = pad.lo[1]) is flat over the core and
@@ -179,6 +181,12 @@ def pad_geometry(pad: Box, rim_radius: float) -> tuple[Box, list[tuple[np.ndarra
     the face, so it is tangent to the face along the edge and the pad's section is a rounded
     rectangle. Towards the palm (-z) the finger's inner face goes on past the pad, so the core
     keeps the pad's edge there. Rim radius 0: the box itself, no capsules.
+
+    `face_inset` (m): the core's face stops this far inside the rim's tangent line on the
+    rounded sides. The contacts are soft, so a squeezed object sinks ~0.1-1 mm into the pad;
+    flush with the tangent line, the core's sharp edge then reaches a surface that curves
+    away over the rim and holds it at the face's friction, at the facet's tilt. Set back,
+    only the rim meets such a surface (the capsules stay where they are).
     """
     if rim_radius <= 0:
         return pad, []
@@ -186,13 +194,18 @@ def pad_geometry(pad: Box, rim_radius: float) -> tuple[Box, list[tuple[np.ndarra
     if rim_radius > min(half[0], 2 * half[2]) or rim_radius > 2 * half[1]:
         raise ValueError(f"pad rim radius {rim_radius} m does not fit the pad {pad}")
     lo, hi = pad.lo.copy(), pad.hi.copy()
+    if face_inset < 0 or rim_radius + face_inset > min(half[0], 2 * half[2]):
+        raise ValueError(f"pad face inset {face_inset} m does not fit the pad {pad}")
     lo[0] += rim_radius
     hi[0] -= rim_radius
     hi[2] -= rim_radius
-    core = Box(tuple(float(v) for v in (hi - lo) / 2), tuple(float(v) for v in (hi + lo) / 2))
     y = pad.lo[1] + rim_radius
     tip = [np.array([lo[0], y, hi[2]]), np.array([hi[0], y, hi[2]])]
     sides = [[np.array([x, y, lo[2]]), np.array([x, y, hi[2]])] for x in (lo[0], hi[0])]
+    lo[0] += face_inset
+    hi[0] -= face_inset
+    hi[2] -= face_inset
+    core = Box(tuple(float(v) for v in (hi - lo) / 2), tuple(float(v) for v in (hi + lo) / 2))
     return core, [tuple(tip), *map(tuple, sides)]
 
 
@@ -281,7 +294,7 @@ def add_hand(spec: mujoco.MjSpec, hand: HandSpec, profile: PhysicsProfile, frict
     for body in body_hulls:
         if len(body) < 4 or np.linalg.svd(body - body.mean(0), compute_uv=False)[2] < 1e-7:
             raise ValueError(f"HandSpec {hand.name}: pad_depth {hand.pad_depth} m leaves a flat finger hull")
-    core, rim_axes = pad_geometry(hand.pad, profile.pad_rim_radius)
+    core, rim_axes = pad_geometry(hand.pad, profile.pad_rim_radius, profile.pad_face_inset)
     for k, sign in ((1, -1.0), (2, 1.0)):
         flip = np.array([sign, sign, 1.0])  # finger1 is finger2 rotated 180° about z: x and y flip
         fb = hbody.add_body(name=f"finger{k}")

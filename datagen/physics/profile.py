@@ -37,10 +37,16 @@ class PhysicsProfile:
     - ``timestep`` 3 ms, implicitfast, Newton: the offset fall-off and household rates of 2 and
       4 ms within 0.04 / 4 %; the pads sink ≤ 0.96 mm into the positives, within the 2 mm by which
       the finger hulls sit behind the pads (`HandSpec.pad_depth`).
-    - Pads: ``pad_rim_radius`` 4 mm, ``pad_rim_friction`` 0.15: held 100 / 94 / 44 / 17 / 0 % at
-      0-3 / 3-6 / 6-9 / 9-12 / 12-15 mm off the pad centre (reference 100 / 89 / 44 / 9 / 0 %);
-      sharp box pads held 100 / 100 / 94 / 78 / 44 %, a rounded rim at full friction nearly as
-      much (a 15-25° rim contact is inside the μ = 1 cone): the rim's weakness does it.
+    - Pads: ``pad_rim_radius`` 4 mm, ``pad_rim_friction`` 0.1, ``pad_face_inset`` 0.75 mm:
+      held 100 / 89 / 39 / 0 / 0 % at 0-3 / 3-6 / 6-9 / 9-12 / 12-15 mm off the pad centre
+      (reference 100 / 89 / 44 / 9 / 0 %). Sharp box pads held 100 / 100 / 94 / 78 / 44 %, a
+      rounded rim at full friction nearly as much (a 15-25° rim contact is inside the μ = 1
+      cone): the rim's weakness does it. With the core's face flush with the rim (inset 0, the
+      previous default with friction 0.15) the soft contacts let a mesh object's facet reach
+      the core's sharp edge, which held it at the face's friction: on ACRONYM's example mug
+      (2,000 FleX-labelled grasps) wide squeezes whose contact lay 6-12 mm off the pad centre
+      held 95 % against FleX's 16-52 %; set back 0.75 mm, agreement 77.1 → 84.1 %, precision
+      80.3 → 87.7 % (docs/calibration.md, "Agreement with FleX").
     - Contacts: ``contact_timeconst`` = 2·timestep (the stiffest MuJoCo allows) and ``solimp``
       dmax 0.999: with MuJoCo's default soft contact (0.02 s, 0.95) a 70 N squeeze drives the
       pads ~15 mm into a 1 g cube (penetration scales with the object's inverse mass). ``condim``
@@ -76,6 +82,8 @@ class PhysicsProfile:
     # m; the pads' rounded rim (`pad_geometry`), 0 = sharp box pads
     pad_rim_radius: float = _DEFAULT["pad_rim_radius"]
     pad_rim_friction: float = _DEFAULT["pad_rim_friction"]  # the rim's friction, a fraction of the object's
+    # m; the pad core's face stops this far inside the rim's tangent line (`pad_geometry`)
+    pad_face_inset: float = _DEFAULT["pad_face_inset"]
 
     def as_dict(self) -> dict[str, Any]:
         """Every field, JSON-ready (stored as the `validated` shard's attributes)."""

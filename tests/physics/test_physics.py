@@ -236,6 +236,27 @@ def test_hand_colliders_are_the_gripper_meshes() -> None:
     assert not m.geom_contype[cut]
 
 
+
+def test_pad_face_inset_sets_the_core_back_from_the_rim():
+    """The core's face stops `face_inset` inside the rim's tangent lines at the tip and both
+    sides, keeps the pad's palm-side edge and depth; the capsules do not move."""
+    pad, radius, inset = HandSpec().pad, 0.004, 0.0005
+    flush, axes0 = pad_geometry(pad, radius)
+    core, axes = pad_geometry(pad, radius, inset)
+    for (a0, b0), (a, b) in zip(axes0, axes, strict=True):
+        np.testing.assert_array_equal(a0, a)
+        np.testing.assert_array_equal(b0, b)
+    np.testing.assert_allclose(core.lo, flush.lo + [inset, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(core.hi, flush.hi - [inset, 0.0, inset], atol=1e-12)
+    # the tangent lines are the capsule axes' x (sides) and z (tip)
+    assert core.hi[2] == pytest.approx(axes[0][0][2] - inset)
+    assert core.lo[0] == pytest.approx(axes[1][0][0] + inset)
+    assert core.hi[0] == pytest.approx(axes[2][0][0] - inset)
+    with pytest.raises(ValueError, match="inset"):
+        pad_geometry(pad, radius, -1e-4)
+    with pytest.raises(ValueError, match="inset"):
+        pad_geometry(pad, radius, pad.half[0])
+
 PREGRASP_PRIMITIVES = (
     {"type": "box", "size": [0.037, 0.037, 0.148]},
     {"type": "cylinder", "radius": 0.02, "height": 0.1},
