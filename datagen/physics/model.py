@@ -191,11 +191,12 @@ def pad_geometry(
     if rim_radius <= 0:
         return pad, []
     half = np.asarray(pad.half, np.float64)
-    if rim_radius > min(half[0], 2 * half[2]) or rim_radius > 2 * half[1]:
+    room = min(half[0], 2 * half[2])  # for rim + inset on the core's x and z sides
+    if rim_radius > room or rim_radius > 2 * half[1]:
         raise ValueError(f"pad rim radius {rim_radius} m does not fit the pad {pad}")
-    lo, hi = pad.lo.copy(), pad.hi.copy()
-    if face_inset < 0 or rim_radius + face_inset > min(half[0], 2 * half[2]):
+    if face_inset < 0 or rim_radius + face_inset > room:
         raise ValueError(f"pad face inset {face_inset} m does not fit the pad {pad}")
+    lo, hi = pad.lo.copy(), pad.hi.copy()
     lo[0] += rim_radius
     hi[0] -= rim_radius
     hi[2] -= rim_radius

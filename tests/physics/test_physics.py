@@ -236,7 +236,6 @@ def test_hand_colliders_are_the_gripper_meshes() -> None:
     assert not m.geom_contype[cut]
 
 
-
 def test_pad_face_inset_sets_the_core_back_from_the_rim():
     """The core's face stops `face_inset` inside the rim's tangent lines at the tip and both
     sides, keeps the pad's palm-side edge and depth; the capsules do not move."""
@@ -256,6 +255,7 @@ def test_pad_face_inset_sets_the_core_back_from_the_rim():
         pad_geometry(pad, radius, -1e-4)
     with pytest.raises(ValueError, match="inset"):
         pad_geometry(pad, radius, pad.half[0])
+
 
 PREGRASP_PRIMITIVES = (
     {"type": "box", "size": [0.037, 0.037, 0.148]},
