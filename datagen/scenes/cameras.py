@@ -297,7 +297,8 @@ def _grazing_angle(depth: np.ndarray, rays: np.ndarray) -> np.ndarray:
     `rays`: `pixel_rays` of the image [H,W,3]. Normals are the cross product of central
     differences of the back-projected points; pixels with a missing neighbour count as grazing
     (π/2): they are silhouettes or lie next to holes. Written out per component (the same
-    arithmetic as np.cross and np.linalg.norm, several times faster on [H,W,3]).
+    arithmetic as np.cross and np.linalg.norm, several times faster on [H,W,3]); in the dtype of
+    `depth` and `rays`.
     """
     p0, p1, p2 = (rays[..., i] * depth for i in range(3))
     (a0, b0), (a1, b1), (a2, b2) = (_central_differences(c) for c in (p0, p1, p2))
@@ -309,9 +310,9 @@ def _grazing_angle(depth: np.ndarray, rays: np.ndarray) -> np.ndarray:
     ok[:-1] &= valid[1:]
     n0, n1, n2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
     norms = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2) * np.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
-    cos = np.abs(n0 * p0 + n1 * p1 + n2 * p2) / np.maximum(norms, 1e-12)
+    cos = np.abs(n0 * p0 + n1 * p1 + n2 * p2) / np.maximum(norms, 1e-20)
     angle = np.arccos(np.clip(cos, 0.0, 1.0))
-    return np.where(ok, angle, math.pi / 2)
+    return np.where(ok, angle, np.float32(math.pi / 2))
 
 
 def _resample(
@@ -319,22 +320,22 @@ def _resample(
 ) -> np.ndarray:
     """Depth read at (u + du, v + dv): bilinear, or the nearest pixel where the four neighbours
     include a hole or span more than ``edge`` metres (no blending across silhouettes).
-    `grid`: the pixels' (v, u) coordinates [H,W] each (float64)."""
+    `grid`: the pixels' (v, u) coordinates [H,W] each, in the dtype of the result."""
     H, W = depth.shape
     v, u = grid
     us = np.clip(u + du, 0.0, W - 1.0)
     vs = np.clip(v + dv, 0.0, H - 1.0)
-    u0 = np.minimum(us.astype(np.int64), W - 2)  # truncation is the floor of these non-negatives
-    v0 = np.minimum(vs.astype(np.int64), H - 2)
+    u0 = np.minimum(np.floor(us), W - 2)
+    v0 = np.minimum(np.floor(vs), H - 2)
     a, b = us - u0, vs - v0
     flat = depth.ravel()
-    i00 = v0 * W + u0
+    i00 = v0.astype(np.int32) * W + u0.astype(np.int32)
     d00, d01, d10, d11 = flat[i00], flat[i00 + 1], flat[i00 + W], flat[i00 + W + 1]
     bil = (1 - b) * ((1 - a) * d00 + a * d01) + b * ((1 - a) * d10 + a * d11)
     lo = np.minimum(np.minimum(d00, d01), np.minimum(d10, d11))
     hi = np.maximum(np.maximum(d00, d01), np.maximum(d10, d11))
     smooth = (lo > 0) & (hi - lo <= edge)
-    nearest = flat[np.rint(vs).astype(np.int64) * W + np.rint(us).astype(np.int64)]
+    nearest = flat[np.rint(vs).astype(np.int32) * W + np.rint(us).astype(np.int32)]
     return np.where(smooth, bil, nearest)
 
 
@@ -366,44 +367,56 @@ def kinect_noise(
        reports 1/8 px), so depth comes in steps of z²·step/(f·b): about 1 mm at 0.6 m with this
        camera. 0 turns it off.
 
-    Draws, over the whole array in this order: offsets (2, ..., H, W) normals, axial (..., H, W)
-    normals, dropout (..., H, W) uniforms.
+    Draws, image by image (float32): offsets (2, H, W) normals, axial (H, W) normals, dropout
+    (H, W) uniforms. Computed in float32 (7 digits: 0.1 µm at 1 m, far below the 0.1 mm of the
+    stored depth), one image at a time: twice as fast as float64 over the whole array.
     """
-    d = np.asarray(depth, np.float64)
-    shape = d.shape
-    frames = d.reshape((-1,) + shape[-2:])
-    offsets = rng.standard_normal((2,) + frames.shape)
-    offsets *= lateral_px
-    noise = rng.standard_normal(frames.shape)
-    draw = rng.random(frames.shape)
-    a, b, z0 = axial
-    fb = float(K[1, 1]) * baseline  # disparity = fb / z, px
-    out = np.empty(frames.shape, np.float32)
+    frames = np.asarray(depth, np.float32).reshape((-1,) + np.shape(depth)[-2:])
+    a, b, z0 = (np.float32(x) for x in axial)
+    fb = np.float32(float(K[1, 1]) * baseline / disparity_step_px) if disparity_step_px > 0 else 0
     H, W = frames.shape[1:]
-    rays = pixel_rays(K, W, H)
-    grid = np.meshgrid(np.arange(H, dtype=np.float64), np.arange(W, dtype=np.float64), indexing="ij")
+    rays = pixel_rays(K, W, H).astype(np.float32)
+    grid = np.meshgrid(np.arange(H, dtype=np.float32), np.arange(W, dtype=np.float32), indexing="ij")
+    offsets = np.empty((2, H, W), np.float32)
+    noise = np.empty((H, W), np.float32)
+    draw = np.empty((H, W), np.float32)
+    out = np.empty(frames.shape, np.float32)
     for i, frame in enumerate(frames):
-        shifted = _resample(frame, offsets[0, i], offsets[1, i], edge, grid)
-        noisy = shifted + (a + b * (shifted - z0) ** 2) * noise[i]
-        if disparity_step_px > 0:
+        rng.standard_normal(dtype=np.float32, out=offsets)
+        rng.standard_normal(dtype=np.float32, out=noise)
+        rng.random(dtype=np.float32, out=draw)
+        offsets *= np.float32(lateral_px)
+        shifted = _resample(frame, offsets[0], offsets[1], edge, grid)
+        noisy = shifted + (a + b * (shifted - z0) ** 2) * noise
+        if fb:
             with np.errstate(divide="ignore"):  # no return (0) stays 0
-                steps = np.rint(fb / noisy / disparity_step_px)
-                noisy = np.where(steps > 0, fb / (steps * disparity_step_px), 0.0)
+                steps = np.rint(fb / noisy)  # disparity in steps
+                noisy = np.where(steps > 0, fb / steps, np.float32(0))
         theta = np.degrees(_grazing_angle(frame, rays))
-        p_drop = 1.0 / (1.0 + np.exp(-(theta - grazing_deg) / grazing_soft_deg))
-        keep = (shifted > 0) & (frame > 0) & (draw[i] >= p_drop) & (noisy > 0)
-        out[i] = np.where(keep, noisy, 0.0)
-    return out.reshape(shape)
+        p_drop = 1 / (1 + np.exp((np.float32(grazing_deg) - theta) / np.float32(grazing_soft_deg)))
+        keep = (shifted > 0) & (frame > 0) & (draw >= p_drop) & (noisy > 0)
+        out[i] = np.where(keep, noisy, np.float32(0))
+    return out.reshape(np.shape(depth))
 
 
 def depth_to_uint16(depth: np.ndarray) -> np.ndarray:
     """Depth (m) → uint16 in 0.1 mm units, rounded; 0 = no return (0, negative, NaN); clipped at
-    65535 (6.5535 m)."""
-    d = np.asarray(depth, np.float64)
-    q = np.rint(np.where(np.isfinite(d) & (d > 0), d, 0.0) / DEPTH_UNIT)
-    return np.clip(q, 0, 65535).astype(np.uint16)
+    65535 (6.5535 m). In chunks of 2¹⁸ values: the float64 temporaries stay small enough to be
+    reused rather than mapped afresh for every image set."""
+    d = np.asarray(depth)
+    flat, out = d.ravel(), np.empty(d.size, np.uint16)
+    for start in range(0, d.size, 1 << 18):
+        c = flat[start : start + (1 << 18)].astype(np.float64)
+        q = np.rint(np.where(np.isfinite(c) & (c > 0), c, 0.0) / DEPTH_UNIT)
+        out[start : start + len(c)] = np.clip(q, 0, 65535)
+    return out.reshape(d.shape)
 
 
 def uint16_to_depth(depth_u16: np.ndarray) -> np.ndarray:
-    """uint16 in 0.1 mm units → depth float32 (m); 0 stays 0 (no return)."""
-    return (np.asarray(depth_u16, np.float64) * DEPTH_UNIT).astype(np.float32)
+    """uint16 in 0.1 mm units → depth float32 (m); 0 stays 0 (no return). In chunks, as
+    `depth_to_uint16`."""
+    d = np.asarray(depth_u16)
+    flat, out = d.ravel(), np.empty(d.size, np.float32)
+    for start in range(0, d.size, 1 << 18):
+        out[start : start + (1 << 18)] = flat[start : start + (1 << 18)] * DEPTH_UNIT
+    return out.reshape(d.shape)

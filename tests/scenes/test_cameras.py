@@ -102,7 +102,7 @@ def test_raycast_and_pybullet_depth_agree(scene):
 
 def test_uint16_round_trip():
     rng = np.random.default_rng(0)
-    depth = rng.uniform(0.2, 1.5, size=(3, 40, 50)).astype(np.float32)
+    depth = rng.uniform(0.2, 1.5, size=(3, 300, 400)).astype(np.float32)  # over one conversion chunk
     depth[0, :5] = 0.0
     u = depth_to_uint16(depth)
     assert u.dtype == np.uint16
