@@ -45,7 +45,10 @@ The steps (`DetectParams` holds every threshold; each step is timed into `Detect
    "occupied". A pose is
    feasible when at most (1 − ``min_free_fraction``) of its points read occupied (1: none) and its
    unknown points are within the rule, and kept when its free count is within ``free_tolerance``
-   (a fraction) of the best feasible pose's.
+   (a fraction) of the best feasible pose's. Coarse passes over every 64th, then every 8th point
+   discard first; with ``ranked`` and the default rule (a feasible pose reads every point free)
+   the full count stops at the pairs below ``keep_ratio`` × the first pair with a feasible pose,
+   which `ranked` would not keep (``feasible_poses`` counts the feasible poses among those counted).
 5. ``cluster``: farthest-point seeds over the kept poses' centres until every centre lies within
    ``cluster_radius`` of a seed; greedy clusters (each seed in turn claims the unclaimed centres
    within the radius); the largest cluster; of it, the pose nearest the cluster's mean centre among
@@ -98,6 +101,8 @@ OUTSIDE = ("tray", "above", "free", "occupied")
 FREE, OCCUPIED, UNKNOWN = 0, 1, 2
 # Poses per block of the collision test (bounds its memory: block × points × 3 float32).
 _POSE_BLOCK = 256
+# added to voxel coordinates before truncation (points lie within this many voxels of the volume)
+_SHIFT = 1024
 # Points of the coarse passes of the collision test, in turn: every 64th, then every 8th one.
 _COARSE_STRIDES = (64, 8)
 # The reach check a scorer may ask for (`reach_check`): every _REACH_ANGLE_STRIDE-th approach of
@@ -239,7 +244,7 @@ def detect_grasp(
         rows = slice(start, min(start + size, limit))
         with timed(timings, "collision"):
             frames, openings, pose_pair = _free_poses(
-                states, origin, voxel, gripper, p1[rows], p2[rows], p, counts
+                states, origin, voxel, gripper, p1[rows], p2[rows], p, counts, scores[rows]
             )
         pose_pair += start
         start += size
@@ -485,41 +490,46 @@ def state_counts(
     points of pose m in its grasp frame are closed + openings[m] · slide ([P,3] float32 each,
     `gripper_points`); a point outside the volume reads free or occupied by the `outside` rule.
     The points are placed a block of poses at a time, so memory stays at a block's."""
-    shape = np.asarray(states.shape)
-    top = np.float32(origin[2] + shape[2] * voxel)
+    shape = states.shape
     flat = states.reshape(-1)
-    lo = origin.astype(np.float32)
-    opening = np.asarray(openings).astype(np.float32)[:, None, None]
+    opening = np.asarray(openings, np.float32)[:, None, None]
+    closed_t, slide_t = np.ascontiguousarray(closed.T), np.ascontiguousarray(slide.T)  # [3,P]
+    has_unknown = bool((flat == UNKNOWN).any())
     free = np.empty(len(frames), np.int64)
-    unknown = np.empty(len(frames), np.int64)
+    unknown = np.zeros(len(frames), np.int64)
     for s in range(0, len(frames), _POSE_BLOCK):
         block = slice(s, s + _POSE_BLOCK)
-        rot = frames[block, :3, :3].astype(np.float32)
-        shift = frames[block, :3, 3].astype(np.float32)
-        local = closed + opening[block] * slide
-        x, y, z = local[..., 0], local[..., 1], local[..., 2]
-        # one world axis at a time: the same sums as einsum("mij,mpj->mpi"), four times faster
-        world = [
-            rot[:, None, i, 0] * x + rot[:, None, i, 1] * y + rot[:, None, i, 2] * z + shift[:, None, i]
-            for i in range(3)
-        ]
-        cell = [np.floor((world[i] - lo[i]) / np.float32(voxel)).astype(np.int64) for i in range(3)]
-        inside = np.logical_and.reduce([(cell[i] >= 0) & (cell[i] < shape[i]) for i in range(3)])
-        index = (cell[0] * shape[1] + cell[1]) * shape[2] + cell[2]
-        state = np.where(inside, np.take(flat, np.where(inside, index, 0)), OCCUPIED)
-        if outside == "free":
-            state[~inside] = FREE
+        m = len(frames[block])
+        # the grasp frame → voxel coordinates (voxel (i,j,k) spans [i, i+1) on each axis), moved
+        # by _SHIFT so that truncation is the floor; R·(closed + o·slide) as two products
+        rot = (frames[block, :3, :3] / voxel).astype(np.float32).reshape(-1, 3)
+        shift = ((frames[block, :3, 3] - origin) / voxel + _SHIFT).astype(np.float32)[:, :, None]
+        grid = (rot @ closed_t).reshape(m, 3, -1)
+        grid += opening[block] * (rot @ slide_t).reshape(m, 3, -1)
+        grid += shift
+        cell = grid.astype(np.int32)
+        cell -= _SHIFT
+        # a negative cell reads as a huge unsigned one: one comparison per axis
+        inside = np.logical_and.reduce([cell[:, i].view(np.uint32) < shape[i] for i in range(3)])
+        index = (cell[:, 0] * shape[1] + cell[:, 1]) * shape[2] + cell[:, 2]
+        state = np.take(flat, np.where(inside, index, 0))
+        outer = ~inside
+        if outside == "occupied":
+            state[outer] = OCCUPIED
+        elif outside == "free":
+            state[outer] = FREE
         elif outside == "above":
-            state[~inside & (world[2] >= top)] = FREE
-        elif outside == "tray":
+            state[outer] = np.where(grid[:, 2][outer] >= shape[2] + _SHIFT, FREE, OCCUPIED)
+        else:
             # the tray is known: its open interior (over the inclined walls too) and the space
             # above its walls are free, its walls and base are not
-            point = np.stack([w[~inside] for w in world], axis=-1)  # only the points outside
-            state[~inside] = np.where(
+            point = np.stack([(grid[:, i][outer] - _SHIFT) * voxel + origin[i] for i in range(3)], axis=-1)
+            state[outer] = np.where(
                 inside_tray(point, footprint=False) | (point[:, 2] > WALL_TOP_Z), FREE, OCCUPIED
             )
-        free[block] = (state == FREE).sum(axis=1)
-        unknown[block] = (state == UNKNOWN).sum(axis=1)
+        free[block] = np.count_nonzero(state == FREE, axis=1)
+        if has_unknown:
+            unknown[block] = np.count_nonzero(state == UNKNOWN, axis=1)
     return free, unknown
 
 
@@ -584,8 +594,15 @@ def _free_poses(
     p2: np.ndarray,
     p: DetectParams,
     counts: dict,
+    scores: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Step 4: the kept poses' frames [M,4,4], openings [M] and pairs [M], in pair order."""
+    """Step 4: the kept poses' frames [M,4,4], openings [M] and pairs [M], in pair order.
+
+    With `scores` [N] (the pairs', best first) the full count stops at the pairs that `ranked`
+    selection could no longer keep: below keep_ratio × the first pair with a feasible pose.
+    Exact where every feasible pose reads all its points free (no occupied or unknown point
+    allowed: the defaults), so that their free counts tie; `counts["feasible_poses"]` then
+    counts the feasible poses among those counted."""
     closed, slide = gripper_points(gripper, p.point_spacing)
     n_points = len(closed)
     frames, pair, openings = detection_poses(gripper, p1, p2, p)
@@ -599,9 +616,23 @@ def _free_poses(
         survivors = survivors[keep]
     full = np.zeros(len(frames), np.int64)
     full_unknown = np.full(len(frames), n_points, np.int64)
-    full[survivors], full_unknown[survivors] = state_counts(
-        states, frames[survivors], closed, slide, openings[pair[survivors]], origin, voxel, p.outside
-    )
+    prune = scores is not None and p.selection == "ranked" and allowed == 0 and unknown_allowed == 0
+    step = _POSE_BLOCK if prune else max(len(survivors), 1)
+    start = 0
+    while start < len(survivors):
+        block = survivors[start : start + step]
+        full[block], full_unknown[block] = state_counts(
+            states, frames[block], closed, slide, openings[pair[block]], origin, voxel, p.outside
+        )
+        start += step
+        found = block[full[block] == n_points]
+        if prune and len(found):
+            # survivors are in pair order, the pairs best first: the rest past the threshold go
+            rest = survivors[start:]
+            survivors = np.r_[
+                survivors[:start], rest[scores[pair[rest]] >= p.keep_ratio * scores[pair[found[0]]]]
+            ]
+            prune = False  # the first feasible pair's score is the best one: one cut suffices
     feasible = (n_points - full - full_unknown <= allowed) & (full_unknown <= unknown_allowed)
     counts["feasible_poses"] += int(feasible.sum())
     if not feasible.any():

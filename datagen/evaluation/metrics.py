@@ -3,7 +3,7 @@
 The truth is the scene's geometry, not its TSDF: the objects' closed surfaces at their settled
 poses (the surface the views render: the analysis mesh, or the same surface before remeshing
 bisected its edges, where the objects shard stores one: 17k faces against 650k in a 20-mesh
-scene, and the whole-scene python-fcl BVH of the per-pair truth costs ~13 µs a face), the tray
+scene, and the per-pair truth's python-fcl BVHs cost ~2 µs a face to build), the tray
 and the ground (`datagen.scenes.labels.ground_mesh`), world frame, metres.
 
 - AS: along the grasp's closing line (the frame's y axis through its origin; the callers pass the
@@ -24,6 +24,7 @@ and the ground (`datagen.scenes.labels.ground_mesh`), world frame, metres.
 from __future__ import annotations
 
 import functools
+import hashlib
 from dataclasses import dataclass
 from typing import Any
 
@@ -63,6 +64,29 @@ def _fixtures() -> dict[str, fcl.CollisionObject]:
         name: _fcl_object(bvh_model(m.vertices, m.faces))
         for name, m in (("tray", tray_mesh()), ("ground", ground_mesh()))
     }
+
+
+# BVHs of object surfaces (object frame) by their content: an evaluation poses the same objects
+# in scene after scene and round after round, and a BVH costs ~2 µs a face to build
+_SURFACE_BVHS: dict[bytes, fcl.BVHModel] = {}
+_SURFACE_BVH_LIMIT = 256
+
+
+def _surface_bvh(mesh: trimesh.Trimesh) -> fcl.BVHModel:
+    vertices = np.ascontiguousarray(mesh.vertices, np.float64)
+    faces = np.ascontiguousarray(mesh.faces, np.int64)
+    key = hashlib.blake2b(vertices.tobytes() + faces.tobytes(), digest_size=16).digest()
+    if key not in _SURFACE_BVHS:
+        if len(_SURFACE_BVHS) >= _SURFACE_BVH_LIMIT:
+            _SURFACE_BVHS.pop(next(iter(_SURFACE_BVHS)))  # the oldest
+        _SURFACE_BVHS[key] = bvh_model(vertices, faces)
+    return _SURFACE_BVHS[key]
+
+
+def _box_corners(bounds: np.ndarray) -> np.ndarray:
+    """The 8 corners [8,4] (homogeneous) of the box `bounds` [2,3]."""
+    index = np.array([[i >> 2 & 1, i >> 1 & 1, i & 1] for i in range(8)])
+    return np.c_[bounds[index, [0, 1, 2]], np.ones(8)]
 
 
 def _fcl_object(model: fcl.BVHModel, pose: np.ndarray | None = None) -> fcl.CollisionObject:
@@ -138,32 +162,35 @@ class TrueScene:
     def free_any(self, gripper: Gripper, frames: np.ndarray, openings: np.ndarray) -> np.ndarray:
         """Per pair, whether any of its poses touches nothing (objects, tray, ground): frames
         [N,M,4,4] (grasp → world), openings [N] (m) → bool [N]. python-fcl BVHs of the gripper's
-        parts against one BVH of the whole posed scene, poses of a pair in turn until one is free."""
-        scene = _fcl_object(self._scene_bvh())
+        parts against the tray, the ground and each object whose world box meets the part's
+        (object BVHs in their own frame, built once per surface: `_surface_bvh`); poses of a pair
+        in turn until one is free."""
+        objects = [
+            _fcl_object(_surface_bvh(m), pose) for m, pose in zip(self.meshes, self.poses, strict=True)
+        ]
+        fixtures = list(_fixtures().values())
         parts = [_fcl_object(bvh_model(part.mesh.vertices, part.mesh.faces)) for part in gripper.parts]
+        corners = np.stack([_box_corners(part.mesh.bounds) for part in gripper.parts])  # [parts,8,4]
         request = fcl.CollisionRequest()
         free = np.zeros(len(frames), bool)
         for n, (poses, opening) in enumerate(zip(frames, openings, strict=True)):
             placed = poses[:, None] @ gripper.part_poses(float(opening))[None]  # [M,parts,4,4]
-            for pose in placed[::-1]:  # the hand drawn back farthest first: most often free
+            world = np.einsum("mpij,pcj->mpci", placed[..., :3, :], corners)  # [M,parts,8,3]
+            lo, hi = world.min(axis=2)[:, :, None], world.max(axis=2)[:, :, None]
+            # [M,parts,K]: whether the part's world box meets object k's
+            near = np.all((self.bounds[:, 0] <= hi) & (self.bounds[:, 1] >= lo), axis=-1)
+            for pose, meets in zip(placed[::-1], near[::-1], strict=True):  # drawn back farthest first
                 touches = False
-                for part, part_pose in zip(parts, pose, strict=True):
+                for part, part_pose, k in zip(parts, pose, meets, strict=True):
                     part.setTransform(fcl.Transform(part_pose[:3, :3], part_pose[:3, 3]))
-                    if fcl.collide(part, scene, request, fcl.CollisionResult()):
+                    others = fixtures + [objects[i] for i in np.flatnonzero(k)]
+                    if any(fcl.collide(part, o, request, fcl.CollisionResult()) for o in others):
                         touches = True
                         break
                 if not touches:
                     free[n] = True
                     break
         return free
-
-    @functools.cached_property
-    def _scene_mesh(self) -> trimesh.Trimesh:
-        """Every posed object, the tray and the ground as one mesh (world frame)."""
-        return trimesh.util.concatenate([*self.posed, tray_mesh(), ground_mesh()])
-
-    def _scene_bvh(self) -> fcl.BVHModel:
-        return bvh_model(self._scene_mesh.vertices, self._scene_mesh.faces)
 
     def nearest_object(self, point: np.ndarray) -> tuple[int, float]:
         """(index of the object whose surface is nearest to `point` [3], distance m); (-1, inf) if none."""

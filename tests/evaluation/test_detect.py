@@ -555,3 +555,47 @@ def test_the_known_tray_lets_a_palm_reach_past_the_volume():
     assert tray.grasp is not None
     truth = TrueScene(*zip(posed_box(*box), strict=True))
     assert not any(truth.collisions(GRIPPER, tray.grasp.pose, tray.grasp.opening).values())
+
+
+def test_the_full_count_stops_where_ranked_selection_can_keep_no_more():
+    """Given the pairs' scores, `_free_poses` counts the poses in full only down to keep_ratio ×
+    the first pair with a feasible pose, and keeps exactly the poses ranked selection keeps from
+    the whole count (the default rule: a feasible pose reads every point free)."""
+    small = ((0.07, 0.0, FLOOR_Z + 0.025), BOX)
+    other = ((-0.07, 0.0, FLOOR_Z + 0.025), (0.05, 0.03, 0.04))
+    tsdf, weight = box_volume([small, other])
+    params = DetectParams()
+    p1, p2 = tsdf_contact_pairs(tsdf, weight, ORIGIN, VOXEL, params)
+    states = free_states(tsdf, weight, VOXEL, params)
+    scores = np.linspace(1.0, 0.9, len(p1))  # best first, as detect_grasp passes them
+    counted = {"feasible_poses": 0}
+    frames, openings, pair = _free_poses(states, ORIGIN, VOXEL, GRIPPER, p1, p2, params, counted, scores)
+    every = {"feasible_poses": 0}
+    all_frames, all_openings, all_pair = _free_poses(states, ORIGIN, VOXEL, GRIPPER, p1, p2, params, every)
+    good = scores[all_pair] >= params.keep_ratio * scores[all_pair].max()
+    assert good.any() and not good.all()  # the threshold cuts
+    np.testing.assert_array_equal(frames, all_frames[good])
+    np.testing.assert_array_equal(openings, all_openings[good])
+    np.testing.assert_array_equal(pair, all_pair[good])
+    assert counted["feasible_poses"] < every["feasible_poses"]
+
+
+def test_free_any_agrees_pose_by_pose_with_the_single_grasp_check():
+    """Two boxes on the floor: for poses about both (every 4th approach, three depths, pairs
+    across faces, low and high), each pose alone is free for `free_any` exactly when the grasp
+    metric's own check (object triangles near the parts, tray, ground) finds no contact."""
+    centres = [np.array([0.03, 0.0, FLOOR_Z + BOX[2] / 2]), np.array([-0.045, 0.01, FLOOR_Z + 0.02])]
+    sizes = [BOX, (0.03, 0.06, 0.04)]
+    truth = TrueScene(*zip(*[posed_box(c, s) for c, s in zip(centres, sizes, strict=True)], strict=True))
+    hx = BOX[0] / 2
+    heights = np.array([0.003, 0.02, 0.05])
+    p1 = np.array([centres[0] + [-hx, 0, h - BOX[2] / 2] for h in heights])
+    p2 = p1 + [2 * hx, 0, 0]
+    frames, pair = pose_frames(p1, p2, 8, np.array([0.0, 0.01, 0.02]))
+    openings = GRIPPER.opening(np.linalg.norm(p2 - p1, axis=1))[pair]
+    alone = truth.free_any(GRIPPER, frames[:, None], openings)
+    single = [
+        not any(truth.collisions(GRIPPER, f, o).values()) for f, o in zip(frames, openings, strict=True)
+    ]
+    assert alone.tolist() == single
+    assert 0 < alone.sum() < len(alone)  # both outcomes occur

@@ -215,13 +215,14 @@ def format_benchmark(result: dict[str, Any]) -> str:
     for label, big in (("5 objects", False), ("20 objects", True)):
         rows = [r for r in result["rows"] if (r["objects"] > 10) == big]
         if rows:
-            totals = [r["total"] for r in rows]
-            truth = [r["pair_truth"] for r in rows]
+            totals = np.array([r["total"] for r in rows])
+            truth = np.array([r["pair_truth"] for r in rows])
             lines.append(
-                f"  {label}: mean {np.mean(totals):.2f} s per attempt, max {max(totals):.2f} s; "
-                f"per-pair truth mean {np.mean(truth):.2f} s, max {max(truth):.2f} s"
+                f"  {label}: mean {totals.mean():.2f} s per attempt, max {totals.max():.2f} s; "
+                f"per-pair truth mean {truth.mean():.2f} s, max {truth.max():.2f} s; "
+                f"with the truth mean {(totals + truth).mean():.2f} s, max {(totals + truth).max():.2f} s"
             )
-    lines.append("  target: <= 3 s per attempt per core at 20 objects")
+    lines.append("  target: <= 3 s per attempt per core at 20 objects, the per-pair truth included")
     return "\n".join(lines)
 
 
