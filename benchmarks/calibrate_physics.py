@@ -5,21 +5,35 @@ paper's sizes, of the pad-offset pinch next to the reference figures (`PAD_OFFSE
 and of the household mug and duck, for every profile variant of `calibration_configs`. Every input
 is generated or ships in `pybullet_data`. Run from the repository: `python benchmarks/calibrate_physics.py`
 (not installed with the package).
+
+With ``--acronym FOLDER --mesh-root ROOT`` it instead tries the grasps of ACRONYM files (their
+meshes below ROOT) under each variant of `flex_configs`, as the validate stage re-validates them,
+and tables our label's agreement with FleX's per object and overall: the tables of
+docs/calibration.md, "Agreement with FleX" (``--limit N`` draws N grasps an object, ``--jobs``).
 """
 
 from __future__ import annotations
 
+import argparse
 import itertools
 import math
+import tempfile
 import time
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+from joblib import Parallel, delayed
 
+from datagen.interop.compare import import_manifest
+from datagen.interop.revalidate import imported_trials
 from datagen.physics.bodies import ObjectSpec
+from datagen.physics.hand import HandSpec, gripper_hand
 from datagen.physics.profile import PhysicsProfile
 from datagen.physics.trials import TrialProtocol, run_trials
+from datagen.pipeline.runner import run
+from datagen.pipeline.shards import ShardReader
 from datagen.tools.bench.validate import (
     Config,
     Grasps,
@@ -382,5 +396,163 @@ def format_calibration(d: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+# --------------------------------------------------------------------------------------------
+# agreement with FleX on ACRONYM files
+
+FlexConfig = tuple[str, PhysicsProfile, TrialProtocol]
+
+
+def flex_configs() -> list[FlexConfig]:
+    """The defaults, then one change at a time around them: the pads' face inset, the rim's
+    friction, the hold after the closing's force threshold, the timestep."""
+    base, protocol = PhysicsProfile(), TrialProtocol()
+    out = [("defaults", base, protocol)]
+    out += [
+        (f"face inset {x * 1e3:g} mm", replace(base, pad_face_inset=x), protocol)
+        for x in (0.0, 0.0005, 0.001)
+    ]
+    out += [
+        (f"rim friction {mu:g}", replace(base, pad_rim_friction=mu), protocol) for mu in (0.05, 0.15, 0.25)
+    ]
+    out += [(f"hold {t:g} s", base, replace(protocol, close_settle=t)) for t in (0.05, 0.15)]
+    out += [(f"timestep {dt * 1e3:g} ms", replace(base, timestep=dt), protocol) for dt in (0.002, 0.001)]
+    return out
+
+
+def imported_objects(folder: Path, mesh_root: Path, directory: Path, jobs: int) -> list[dict[str, Any]]:
+    """The objects stage's items of the ACRONYM files in `folder` (meshes below `mesh_root`),
+    built into `directory`."""
+    run(import_manifest(folder, mesh_root), directory, stages=["objects"], jobs=jobs, progress=False)
+    items = []
+    for path in sorted((directory / "objects").glob("*.h5")):
+        with ShardReader(path, "datagen.objects", 1) as shard:
+            items += [item for _, item in shard]
+    return items
+
+
+def _counts(ours: np.ndarray, theirs: np.ndarray) -> dict[str, float]:
+    tp, fp = int((ours & theirs).sum()), int((ours & ~theirs).sum())
+    fn, tn = int((~ours & theirs).sum()), int((~ours & ~theirs).sum())
+    return {
+        "tp": tp,
+        "fp": fp,
+        "fn": fn,
+        "tn": tn,
+        "agreement": _rate(tp + tn, tp + fp + fn + tn),
+        "precision": _rate(tp, tp + fp),
+        "recall": _rate(tp, tp + fn),
+    }
+
+
+def flex_agreement(
+    objects: list[dict[str, Any]],
+    configs: list[FlexConfig] | None = None,
+    jobs: int = 2,
+    limit: int = 0,
+    seed: int = 0,
+    verbose: bool = False,
+) -> dict[str, Any]:
+    """Per config: our verdict (the protocol's success rule) against each imported grasp's FleX
+    label, per object (its `imported_source`) and over all, with the trials' CPU seconds. `limit`
+    > 0 draws that many grasps an object (the same for every config)."""
+    hand = gripper_hand("panda")
+    rng = np.random.default_rng(seed)
+    rows = []
+    for obj in objects:
+        n = len(obj["datasets"]["imported/label"])
+        rows.append(np.sort(rng.choice(n, size=limit, replace=False)) if 0 < limit < n else np.arange(n))
+    out = []
+    with Parallel(n_jobs=jobs) as parallel:
+        for name, profile, protocol in configs or flex_configs():
+            wall = time.perf_counter()
+            tasks = [
+                (k, chunk) for k, r in enumerate(rows) for chunk in np.array_split(r, jobs) if len(chunk)
+            ]
+            results = parallel(
+                delayed(_timed_trials)(objects[k], hand, profile, protocol, chunk) for k, chunk in tasks
+            )
+            per_object: dict[str, dict[str, list[np.ndarray]]] = {}
+            cpu = 0.0
+            for (k, _), (result, seconds) in zip(tasks, results, strict=True):
+                entry = per_object.setdefault(
+                    objects[k]["attrs"]["imported_source"], {"ours": [], "theirs": []}
+                )
+                entry["ours"].append(result["success"])
+                entry["theirs"].append(result["label"].astype(bool))
+                cpu += seconds
+            by_object = {
+                source: _counts(np.concatenate(e["ours"]), np.concatenate(e["theirs"]))
+                for source, e in per_object.items()
+            }
+            ours = np.concatenate([np.concatenate(e["ours"]) for e in per_object.values()])
+            theirs = np.concatenate([np.concatenate(e["theirs"]) for e in per_object.values()])
+            row = {
+                "name": name,
+                "profile": profile.as_dict(),
+                "protocol": protocol.as_dict(),
+                "objects": by_object,
+                "all": _counts(ours, theirs),
+                "trials": len(ours),
+                "cpu_seconds": cpu,
+                "seconds": time.perf_counter() - wall,
+            }
+            out.append(row)
+            if verbose:
+                print(_flex_line(row), flush=True)
+    return {"configs": out}
+
+
+def _timed_trials(
+    obj: dict[str, Any], hand: HandSpec, profile: PhysicsProfile, protocol: TrialProtocol, rows: np.ndarray
+) -> tuple[dict[str, np.ndarray], float]:
+    started = time.process_time()
+    result = imported_trials(obj, hand, profile, protocol, rows)
+    return {"success": result["success"], "label": result["label"]}, time.process_time() - started
+
+
+def _flex_cells(c: dict[str, float]) -> str:
+    return (
+        f"{c['agreement']:.1%} | {c['precision']:.1%} | {c['recall']:.1%} | "
+        f"{c['tp']} / {c['fp']} / {c['fn']} / {c['tn']}"
+    )
+
+
+def _flex_line(r: dict[str, Any]) -> str:
+    cells = " | ".join(_flex_cells(c) for c in [*r["objects"].values(), r["all"]])
+    return f"| {r['name']} | {cells} | {r['trials'] / max(r['cpu_seconds'], 1e-9):.1f} |"
+
+
+def format_flex(d: dict[str, Any]) -> str:
+    """Markdown: per config, agreement / precision / recall / TP FP FN TN per object and over all."""
+    sources = list(d["configs"][0]["objects"]) if d["configs"] else []
+    groups = [Path(s).name for s in sources] + ["all"]
+    head = (
+        "| config | "
+        + " | ".join(f"{g} agreement | precision | recall | TP / FP / FN / TN" for g in groups)
+        + " | trials / CPU s |"
+    )
+    rule = "|---" * (1 + 4 * len(groups) + 1) + "|"
+    return "\n".join([head, rule] + [_flex_line(r) for r in d["configs"]])
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument(
+        "--acronym", type=Path, help="a folder of ACRONYM grasp files: the FleX agreement tables"
+    )
+    parser.add_argument("--mesh-root", type=Path, help="the folder the files' mesh paths are relative to")
+    parser.add_argument("--jobs", type=int, default=2, help="worker processes for the FleX tables")
+    parser.add_argument("--limit", type=int, default=0, help="grasps drawn an object (0: all)")
+    args = parser.parse_args(argv)
+    if args.acronym is None:
+        print(format_calibration(run_calibration(verbose=True)))
+        return
+    if args.mesh_root is None:
+        parser.error("--acronym FOLDER needs --mesh-root ROOT")
+    with tempfile.TemporaryDirectory() as tmp:
+        objects = imported_objects(args.acronym, args.mesh_root, Path(tmp) / "objects-build", args.jobs)
+    print(format_flex(flex_agreement(objects, jobs=args.jobs, limit=args.limit, verbose=True)))
+
+
 if __name__ == "__main__":
-    print(format_calibration(run_calibration(verbose=True)))
+    main()

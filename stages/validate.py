@@ -19,7 +19,7 @@ import numpy as np
 
 from datagen.errors import ItemError
 from datagen.grasps.approach import approach_vector
-from datagen.interop.acronym import from_acronym
+from datagen.interop.revalidate import imported_trials
 from datagen.physics.hand import HandSpec, gripper_hand
 from datagen.physics.profile import physics_profile
 from datagen.physics.selection import TrialSelection, select_trials
@@ -89,32 +89,17 @@ def _imported_trials(
     obj: dict, hand: HandSpec, ctx: ItemContext, progress: Callable[[float], None]
 ) -> dict[str, np.ndarray]:
     """The same trials of the grasps the object was imported with (schemas/validated.v2.json
-    ``imported/*``): each grasp frame at its own opening (clipped to the hand's), the contacts
-    put where the open pads' faces are, so p1, p2, a give back the frame."""
+    ``imported/*``, `datagen.interop.revalidate.imported_trials`)."""
     attrs = obj["attrs"]
     if attrs["imported_gripper"] != ctx.manifest["analyze"]["gripper"]:
         raise ItemError(
             f"{attrs['imported_source']}: grasps for the gripper {attrs['imported_gripper']!r}, but "
             f"analyze.gripper is {ctx.manifest['analyze']['gripper']!r}"
         )
-    frames = from_acronym(obj["datasets"]["imported/transforms"], hand.fingertip_distance)
-    opening = np.minimum(obj["datasets"]["imported/opening"], hand.max_opening)
-    e, g, a = frames[:, :3, 3], frames[:, :3, 1], frames[:, :3, 2]
-    half = 0.5 * opening[:, None] * g
-    result = run_trials(
-        obj,
-        (e - half, e + half, a),
-        physics_profile(ctx.params),
-        trial_protocol(ctx.params),
-        hand=hand,
-        progress=progress,
-        openings=opening,
+    result = imported_trials(
+        obj, hand, physics_profile(ctx.params), trial_protocol(ctx.params), progress=progress
     )
-    return {
-        "label": obj["datasets"]["imported/label"],
-        "opening": opening,
-        **_outcomes(result),
-    }
+    return {"label": result["label"], "opening": result["opening"], **_outcomes(result)}
 
 
 def shard_attrs(manifest: dict[str, Any]) -> dict[str, Any]:

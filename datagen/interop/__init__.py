@@ -1,6 +1,7 @@
 """Other projects' grasp formats: ACRONYM's HDF5 files and GraspGen's JSON (the formats and the frame
-conversion, `acronym`, `graspgen`), our labels of imported grasps against theirs (`compare`) and our
-validated grasps written in their formats (`export`).
+conversion, `acronym`, `graspgen`), imported grasps through our physics trials (`revalidate`), our
+labels of imported grasps against theirs (`compare`) and our validated grasps written in their
+formats (`export`).
 
 `acronym` and `graspgen` depend on nothing above `datagen.errors`, so the objects stage imports them
 to build an ACRONYM set; `compare` and `export` read whole datasets (through `datagen.tools`) and are

@@ -18,7 +18,11 @@ from datagen.interop.acronym import FLEX_LABEL, read_acronym, to_acronym, write_
 from datagen.interop.compare import compare_labels
 from datagen.interop.export import export_grasps
 from datagen.interop.graspgen import read_graspgen
+from datagen.interop.revalidate import imported_trials
 from datagen.objects.sources import ImportedSource, ObjectSource, enumerate_set
+from datagen.physics.hand import gripper_hand
+from datagen.physics.profile import PhysicsProfile
+from datagen.physics.trials import TrialProtocol
 from datagen.pipeline.manifest import load_manifest
 from datagen.pipeline.record import Record
 from datagen.pipeline.runner import run
@@ -144,6 +148,20 @@ def test_validate_tries_the_imported_grasps_and_compare_counts_them(box_dataset)
     assert result["objects"]["acr.Box_box_0.001"]["looks"]["agree_held"]["pad_hit_mm"] == pytest.approx(
         25.0, abs=1e-3
     )
+
+
+def test_imported_trials_of_chosen_rows_are_the_stages_trials_of_those_rows(box_dataset):
+    """What the validate stage stored for each imported grasp, `imported_trials` gives again for
+    any rows of them, in the order asked (the calibration script's way in)."""
+    out, _ = box_dataset
+    [(key, obj)] = list(iter_items(Record.load(out), "objects"))
+    [(_, item)] = list(iter_items(Record.load(out), "validate"))
+    rows = np.array([3, 0, 2])
+    again = imported_trials(obj, gripper_hand("panda"), PhysicsProfile(), TrialProtocol(), rows)
+    np.testing.assert_array_equal(again["success"], item["datasets"]["imported/success"][rows])
+    np.testing.assert_array_equal(again["reason"], item["datasets"]["imported/reason"][rows])
+    np.testing.assert_array_equal(again["label"], [True, True, False])
+    np.testing.assert_array_equal(again["opening"], [0.08] * 3)
 
 
 def test_export_then_import_gives_the_same_grasps_and_object(box_dataset, tmp_path):
