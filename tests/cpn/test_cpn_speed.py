@@ -113,7 +113,12 @@ def test_bench_train_prints_the_baseline_the_chosen_step_and_their_ratio(tmp_pat
     assert float(speed_up[2]) == float(chosen[1]) and float(speed_up[3]) == float(baseline[1])
     assert float(speed_up[1]) == pytest.approx(float(chosen[1]) / float(baseline[1]), abs=0.06)
     levers = ("x7 finished at the pairs", "channels-last 3D", "bf16 autocast", "oneDNN off")
-    for lever in (*levers, "intra-op threads", "crop 32x32x16"):
+    for lever in (
+        *levers,
+        "intra-op threads",
+        "crop 32x32x16",
+        "crop 32x32x16 \\+ the chosen step on 1 thread",
+    ):
         assert re.search(
             rf"  {lever}.*x baseline \(\d+ CPU-ms/volume\) \| forward \d+ ms/volume, raw Conv3d stack \d+",
             out,

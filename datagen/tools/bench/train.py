@@ -249,6 +249,10 @@ def bench_levers(kind: str, shape: tuple[int, int, int], cores: int, compile: bo
         fast = replace(one, bf16=True, channels_last=True)
         levers.append(_Lever(f"{name} + channels-last 3D + bf16", fast, crop))
     chosen = CUDA_DEFAULT if kind == "cuda" else CPU_DEFAULT
+    if kind == "cpu":  # what train.crop would add to the chosen step, per core
+        levers.append(
+            _Lever(f"{name} + the chosen step on 1 thread", replace(chosen, threads=1), crop, whole_x7=False)
+        )
     if kind == "cpu" and (chosen.threads or cores) > 1:
         levers.append(_Lever(ONE_THREAD, replace(chosen, threads=1), shape, whole_x7=False))
     return [*levers, _Lever(f"chosen step ({_describe(chosen, cores)})", chosen, shape, whole_x7=False)]
