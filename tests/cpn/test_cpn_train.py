@@ -268,6 +268,7 @@ def test_shipped_train_config_is_valid():
     assert config["model"] == {"unobserved_negative": True, "smooth_variance": 0.7}
     medium = load_train_config(REPO / "manifests" / "train-medium.toml")
     assert medium["train"]["batch_volumes"] == 8 and medium["speed"] == config["speed"]  # defaults
+    assert medium["train"]["crop"] == [128, 128, 64] and config["train"]["crop"] == []
     curve = load_train_config(REPO / "manifests" / "train-curve.toml")
     assert (curve["train"]["epochs"], curve["train"]["batch_volumes"]) == (6, 4) and curve["model"] == config[
         "model"
