@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 from joblib import Parallel, delayed
 
-from datagen.interop.compare import import_manifest
+from datagen.interop.compare import LabelComparison, confusion, import_manifest
 from datagen.interop.revalidate import imported_trials
 from datagen.physics.bodies import ObjectSpec
 from datagen.physics.hand import HandSpec, gripper_hand
@@ -430,18 +430,9 @@ def imported_objects(folder: Path, mesh_root: Path, directory: Path, jobs: int) 
     return items
 
 
-def _counts(ours: np.ndarray, theirs: np.ndarray) -> dict[str, float]:
-    tp, fp = int((ours & theirs).sum()), int((ours & ~theirs).sum())
-    fn, tn = int((~ours & theirs).sum()), int((~ours & ~theirs).sum())
-    return {
-        "tp": tp,
-        "fp": fp,
-        "fn": fn,
-        "tn": tn,
-        "agreement": _rate(tp + tn, tp + fp + fn + tn),
-        "precision": _rate(tp, tp + fp),
-        "recall": _rate(tp, tp + fn),
-    }
+def _comparison(ours: np.ndarray, theirs: np.ndarray) -> dict[str, Any]:
+    """Agreement, precision, recall and the confusion counts, as `datagen compare-labels`."""
+    return LabelComparison(confusion(ours, theirs), {}, {}).as_dict()
 
 
 def flex_agreement(
@@ -481,7 +472,7 @@ def flex_agreement(
                 entry["theirs"].append(result["label"].astype(bool))
                 cpu += seconds
             by_object = {
-                source: _counts(np.concatenate(e["ours"]), np.concatenate(e["theirs"]))
+                source: _comparison(np.concatenate(e["ours"]), np.concatenate(e["theirs"]))
                 for source, e in per_object.items()
             }
             ours = np.concatenate([np.concatenate(e["ours"]) for e in per_object.values()])
@@ -491,7 +482,7 @@ def flex_agreement(
                 "profile": profile.as_dict(),
                 "protocol": protocol.as_dict(),
                 "objects": by_object,
-                "all": _counts(ours, theirs),
+                "all": _comparison(ours, theirs),
                 "trials": len(ours),
                 "cpu_seconds": cpu,
                 "seconds": time.perf_counter() - wall,
@@ -510,10 +501,11 @@ def _timed_trials(
     return {"success": result["success"], "label": result["label"]}, time.process_time() - started
 
 
-def _flex_cells(c: dict[str, float]) -> str:
+def _flex_cells(c: dict[str, Any]) -> str:
+    n = c["confusion"]
     return (
         f"{c['agreement']:.1%} | {c['precision']:.1%} | {c['recall']:.1%} | "
-        f"{c['tp']} / {c['fp']} / {c['fn']} / {c['tn']}"
+        f"{n['tp']} / {n['fp']} / {n['fn']} / {n['tn']}"
     )
 
 

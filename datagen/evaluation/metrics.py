@@ -83,12 +83,6 @@ def _surface_bvh(mesh: trimesh.Trimesh) -> fcl.BVHModel:
     return _SURFACE_BVHS[key]
 
 
-def _box_corners(bounds: np.ndarray) -> np.ndarray:
-    """The 8 corners [8,4] (homogeneous) of the box `bounds` [2,3]."""
-    index = np.array([[i >> 2 & 1, i >> 1 & 1, i & 1] for i in range(8)])
-    return np.c_[bounds[index, [0, 1, 2]], np.ones(8)]
-
-
 def _fcl_object(model: fcl.BVHModel, pose: np.ndarray | None = None) -> fcl.CollisionObject:
     pose = np.eye(4) if pose is None else pose
     return fcl.CollisionObject(model, fcl.Transform(pose[:3, :3], pose[:3, 3]))
@@ -170,7 +164,10 @@ class TrueScene:
         ]
         fixtures = list(_fixtures().values())
         parts = [_fcl_object(bvh_model(part.mesh.vertices, part.mesh.faces)) for part in gripper.parts]
-        corners = np.stack([_box_corners(part.mesh.bounds) for part in gripper.parts])  # [parts,8,4]
+        # each part's box corners [parts,8,4], homogeneous, in the part's frame
+        corners = np.stack(
+            [np.c_[trimesh.bounds.corners(part.mesh.bounds), np.ones(8)] for part in gripper.parts]
+        )
         request = fcl.CollisionRequest()
         free = np.zeros(len(frames), bool)
         for n, (poses, opening) in enumerate(zip(frames, openings, strict=True)):

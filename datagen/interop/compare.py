@@ -114,12 +114,17 @@ def _median(values: np.ndarray) -> float:
     return float(np.median(values)) if len(values) else float("nan")
 
 
+def confusion(ours: np.ndarray, theirs: np.ndarray) -> np.ndarray:
+    """[[TP, FN], [FP, TN]] of our verdicts against the other label (bool [M] each): rows the
+    other label (held, not held), columns ours, as `LabelComparison.confusion`."""
+    return np.array(
+        [[(theirs & ours).sum(), (theirs & ~ours).sum()], [(~theirs & ours).sum(), (~theirs & ~ours).sum()]]
+    )
+
+
 def _summarise(rows: dict[str, np.ndarray]) -> LabelComparison:
     """The counts of trials `rows` (the arrays `compare_labels` gathers, [M] or [M,2] each)."""
     ours, theirs, reason = rows["ours"], rows["theirs"], rows["reason"]
-    confusion = np.array(
-        [[(theirs & ours).sum(), (theirs & ~ours).sum()], [(~theirs & ours).sum(), (~theirs & ~ours).sum()]]
-    )
     reasons = {
         name: [int((theirs & (reason == code)).sum()), int((~theirs & (reason == code)).sum())]
         for code, name in enumerate(REASONS)
@@ -136,7 +141,7 @@ def _summarise(rows: dict[str, np.ndarray]) -> LabelComparison:
                 "pad_miss_share": float(np.isnan(rows["hits"][mask]).any(axis=1).mean()),
                 "centre_inside_share": float(rows["inside"][mask].mean()),
             }
-    return LabelComparison(confusion, reasons, looks)
+    return LabelComparison(confusion(ours, theirs), reasons, looks)
 
 
 def compare_labels(directory: Path) -> dict[str, Any]:

@@ -44,6 +44,9 @@ __all__ = [
 ]
 
 DEPTH_UNIT = 1e-4  # m per uint16 step (0.1 mm)
+# values per chunk of the depth conversions: their float64 temporaries stay small enough to be
+# reused rather than mapped afresh for every set of images
+_CHUNK = 1 << 18
 
 
 # --------------------------------------------------------------------------------------------
@@ -369,7 +372,8 @@ def kinect_noise(
 
     Draws, image by image (float32): offsets (2, H, W) normals, axial (H, W) normals, dropout
     (H, W) uniforms. Computed in float32 (7 digits: 0.1 µm at 1 m, far below the 0.1 mm of the
-    stored depth), one image at a time: twice as fast as float64 over the whole array.
+    stored depth), one image at a time: 20 views of 640×480 in a third of the time the float64
+    form over the whole array took (`datagen bench gsr`'s noise phase, 0.94 → 0.31 s).
     """
     frames = np.asarray(depth, np.float32).reshape((-1,) + np.shape(depth)[-2:])
     a, b, z0 = (np.float32(x) for x in axial)
@@ -401,12 +405,11 @@ def kinect_noise(
 
 def depth_to_uint16(depth: np.ndarray) -> np.ndarray:
     """Depth (m) → uint16 in 0.1 mm units, rounded; 0 = no return (0, negative, NaN); clipped at
-    65535 (6.5535 m). In chunks of 2¹⁸ values: the float64 temporaries stay small enough to be
-    reused rather than mapped afresh for every image set."""
+    65535 (6.5535 m). In chunks of `_CHUNK` values."""
     d = np.asarray(depth)
     flat, out = d.ravel(), np.empty(d.size, np.uint16)
-    for start in range(0, d.size, 1 << 18):
-        c = flat[start : start + (1 << 18)].astype(np.float64)
+    for start in range(0, d.size, _CHUNK):
+        c = flat[start : start + _CHUNK].astype(np.float64)
         q = np.rint(np.where(np.isfinite(c) & (c > 0), c, 0.0) / DEPTH_UNIT)
         out[start : start + len(c)] = np.clip(q, 0, 65535)
     return out.reshape(d.shape)
@@ -417,6 +420,6 @@ def uint16_to_depth(depth_u16: np.ndarray) -> np.ndarray:
     `depth_to_uint16`."""
     d = np.asarray(depth_u16)
     flat, out = d.ravel(), np.empty(d.size, np.float32)
-    for start in range(0, d.size, 1 << 18):
-        out[start : start + (1 << 18)] = flat[start : start + (1 << 18)] * DEPTH_UNIT
+    for start in range(0, d.size, _CHUNK):
+        out[start : start + _CHUNK] = flat[start : start + _CHUNK] * DEPTH_UNIT
     return out.reshape(d.shape)
