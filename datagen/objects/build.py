@@ -230,6 +230,16 @@ def prepare_object(
     )
 
 
+def _build_scale(src: ObjectSource, middle: float) -> float:
+    """The uniform scale an object is built at, given its unscaled middle extent `middle` (m,
+    after ``axis_scale``): ``fit_middle_extent`` / middle when set, else ``scale``; then shrunk,
+    when ``max_middle_extent`` is set, so the middle extent is at most that."""
+    scale = src.fit_middle_extent / middle if src.fit_middle_extent > 0 else src.scale
+    if src.max_middle_extent > 0:
+        scale = min(scale, src.max_middle_extent / middle)
+    return scale
+
+
 def build_object(
     src: ObjectSource, *, work_dir: Path | None = None, params: ObjectParams = ObjectParams()
 ) -> dict:
@@ -240,14 +250,12 @@ def build_object(
     shape itself), ``source_sha256`` = sha256 of the primitive's canonical JSON. Mesh files:
     `load_mesh`, the URDF's per-axis scale, then `prepare_object` (V-HACD files, when chosen,
     under ``work_dir/<object_id>``), ``source_sha256`` = sha256 of the file's bytes. The recorded
-    ``scale`` is the uniform factor actually applied (after ``fit_middle_extent``); ``primitive``
-    is the scaled primitive.
+    ``scale`` is the uniform factor actually applied (after ``fit_middle_extent`` and
+    ``max_middle_extent``); ``primitive`` is the scaled primitive.
     """
     prim = src.primitive
     if prim is not None:
-        scale = src.scale
-        if src.fit_middle_extent > 0:
-            scale = src.fit_middle_extent / float(np.sort(primitive_extents(prim))[1])
+        scale = _build_scale(src, float(np.sort(primitive_extents(prim))[1]))
         scaled = scale_primitive(prim, scale)
         mesh = primitive_mesh(scaled, params.max_edge)
         return object_record(
@@ -269,12 +277,12 @@ def build_object(
     if src.axis_scale != (1.0, 1.0, 1.0):
         mesh.vertices = mesh.vertices * np.asarray(src.axis_scale, dtype=np.float64)
     scale = src.scale
-    if src.fit_middle_extent > 0:
+    if src.fit_middle_extent > 0 or src.max_middle_extent > 0:
         # axis-aligned extents scale exactly, so measure them on the raw mesh
         middle = float(sorted_extents(mesh)[1])
         if not middle > 0:
             raise ItemError(f"{path}: cannot fit the middle extent of a flat mesh")
-        scale = src.fit_middle_extent / middle
+        scale = _build_scale(src, middle)
     imported = isinstance(src, ImportedSource)
     if imported:
         params = replace(params, friction=src.friction)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -87,8 +87,11 @@ class ObjectSource:
     ``source``: absolute path of the mesh file, or ``"generated:<family>"`` for primitives.
     ``scale``: uniform factor to metres (URDF scale x set scale). ``fit_middle_extent`` (m, 0 =
     off): at build time, scale instead so the middle of the sorted axis-aligned extents equals
-    this (after ``axis_scale``). ``axis_scale``: per-axis factors applied first (only for URDF
-    non-uniform scales).
+    this (after ``axis_scale``). ``max_middle_extent`` (m, 0 = off): at build time, shrink
+    (never enlarge) what the scale gives so the middle extent is at most this: in any resting
+    pose such an object then shows the hand a horizontal width no larger (off by default, and
+    then out of the item's digest, so existing datasets keep theirs). ``axis_scale``: per-axis
+    factors applied first (only for URDF non-uniform scales).
     """
 
     object_id: str
@@ -99,6 +102,7 @@ class ObjectSource:
     primitive_json: str = ""
     fit_middle_extent: float = 0.0
     axis_scale: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    max_middle_extent: float = field(default=0.0, metadata={"unhashed_default": True})
 
     @property
     def primitive(self) -> dict | None:
@@ -299,9 +303,9 @@ def enumerate_set(spec: dict, base_dir: Path) -> list[ObjectSource]:
     folder); ``folder`` (relative to ``base_dir``); ``kind`` of the folder ("meshes" or "acronym",
     whose meshes lie below ``mesh_root``, relative to ``base_dir``); ``families`` (primitives;
     [] = all); ``limit`` (0 = all, N > 0 = N items evenly spread over the ordered list); ``scale``
-    (multiplier, default 1); ``fit_middle_extent`` (m, 0 = off). Primitives keep the table's family
-    order; the others are sorted by path. Unknown builtin -> ValueError; missing or mesh-less
-    folder, or an unreadable ACRONYM file -> ManifestError.
+    (multiplier, default 1); ``fit_middle_extent`` and ``max_middle_extent`` (m, 0 = off).
+    Primitives keep the table's family order; the others are sorted by path. Unknown builtin ->
+    ValueError; missing or mesh-less folder, or an unreadable ACRONYM file -> ManifestError.
     """
     name = str(spec.get("name") or "")
     if not name:
@@ -312,8 +316,10 @@ def enumerate_set(spec: dict, base_dir: Path) -> list[ObjectSource]:
     limit = int(spec.get("limit", 0))
     if not (math.isfinite(scale) and scale > 0):
         raise ValueError(f"object set {name!r}: scale must be > 0, got {scale}")
-    if not (math.isfinite(fit) and fit >= 0):
-        raise ValueError(f"object set {name!r}: fit_middle_extent must be >= 0, got {fit}")
+    cap = float(spec.get("max_middle_extent", 0.0))
+    for key, value in (("fit_middle_extent", fit), ("max_middle_extent", cap)):
+        if not (math.isfinite(value) and value >= 0):
+            raise ValueError(f"object set {name!r}: {key} must be >= 0, got {value}")
     if limit < 0:
         raise ValueError(f"object set {name!r}: limit must be >= 0, got {limit}")
     if builtin and spec.get("kind", "meshes") != "meshes":
@@ -329,10 +335,10 @@ def enumerate_set(spec: dict, base_dir: Path) -> list[ObjectSource]:
         if not folder:
             raise ManifestError(f"object set {name!r}: needs a 'builtin' or a 'folder'")
         if spec.get("kind", "meshes") == "acronym":
-            if scale != 1.0 or fit:
+            if scale != 1.0 or fit or cap:
                 raise ManifestError(
                     f"object set {name!r}: an acronym set takes each file's object/scale (its grasps are at "
-                    "that scale): remove 'scale' and 'fit_middle_extent'"
+                    "that scale): remove 'scale', 'fit_middle_extent' and 'max_middle_extent'"
                 )
             if not spec.get("mesh_root"):
                 raise ManifestError(f"object set {name!r}: an acronym set needs 'mesh_root'")
@@ -343,6 +349,6 @@ def enumerate_set(spec: dict, base_dir: Path) -> list[ObjectSource]:
         raise ValueError(
             f"object set {name!r}: unknown builtin {builtin!r}; valid: {list(BUILTIN_SETS)} or ''"
         )
+    if cap:
+        items = [replace(item, max_middle_extent=cap) for item in items]
     return [items[i] for i in _spread(len(items), limit)]
-
-

@@ -34,10 +34,23 @@ def digest(*parts: str) -> str:
     return h.hexdigest()
 
 
+def _hashed(payload: object) -> object:
+    """A payload as its digest sees it: a dataclass as a dict, less the fields marked
+    ``metadata={"unhashed_default": True}`` that hold their default (fields added after datasets
+    were built leave those datasets' digests as they were)."""
+    if not dataclasses.is_dataclass(payload):
+        return payload
+    out = dataclasses.asdict(payload)
+    for f in dataclasses.fields(payload):
+        if f.metadata.get("unhashed_default") and getattr(payload, f.name) == f.default:
+            del out[f.name]
+    return out
+
+
 def own_digest(stage: str, work: WorkItem) -> str:
     """Digest of what an item is, before its inputs: stage, key, payload and source files."""
-    payload = dataclasses.asdict(work.payload) if dataclasses.is_dataclass(work.payload) else work.payload
-    return digest(stage, work.key, canonical_json(payload), canonical_json([list(s) for s in work.sources]))
+    payload = canonical_json(_hashed(work.payload))
+    return digest(stage, work.key, payload, canonical_json([list(s) for s in work.sources]))
 
 
 def read_digest(keys: list[str], hashes: dict[str, str]) -> str:

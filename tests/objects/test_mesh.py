@@ -24,6 +24,8 @@ from datagen.objects.decomposition import (
 )
 from datagen.objects.mesh import load_mesh, prepare_mesh
 from datagen.objects.sources import HOUSEHOLD, ObjectSource, enumerate_set, pybullet_data_dir
+from datagen.pipeline.plan import own_digest
+from datagen.pipeline.stage import WorkItem
 
 BUILD = ObjectParams(
     max_edge=0.004,
@@ -351,6 +353,29 @@ def test_fit_middle_extent(box_folder, tmp_path):
     a = build_object(prim[0], work_dir=tmp_path, params=BUILD)["attrs"]
     np.testing.assert_allclose(a["extents"], [0.024, 0.06, 0.096], atol=1e-9)
     assert json.loads(a["primitive"])["size"] == pytest.approx([0.024, 0.06, 0.096])
+
+
+def test_max_middle_extent_shrinks_only_the_larger_objects(box_folder, tmp_path):
+    # boxes (0.02, 0.05, 0.08) x 1, 1.5, 2: middle extents 0.05, 0.075, 0.1; capped at 0.07
+    spec = {"name": "p", "builtin": "primitives", "families": ["box"], "max_middle_extent": 0.07}
+    boxes = enumerate_set(spec, tmp_path)[:3]
+    extents = [build_object(b, work_dir=tmp_path, params=BUILD)["attrs"]["extents"] for b in boxes]
+    np.testing.assert_allclose(extents[0], [0.02, 0.05, 0.08], atol=1e-9)  # smaller: kept
+    np.testing.assert_allclose(extents[1], [0.028, 0.07, 0.112], atol=1e-9)
+    np.testing.assert_allclose(extents[2], [0.028, 0.07, 0.112], atol=1e-9)
+    # after the set's scale: the 0.04 x 0.05 x 0.06 box at scale 3 (middle 0.15) ends at 0.07
+    folder = {"name": "m", "folder": "boxes", "scale": 3.0, "max_middle_extent": 0.07}
+    mesh = enumerate_set(folder, tmp_path)[0]
+    record = build_object(mesh, work_dir=tmp_path / "work", params=BUILD)
+    assert record["attrs"]["scale"] == pytest.approx(0.07 / 0.05)
+    # at its default (off) the new field stays out of the input digest: the digest before it
+    plain = enumerate_set({"name": "p", "builtin": "primitives", "families": ["box"]}, tmp_path)[2]
+    digest = own_digest("objects", WorkItem(key="p.box_002", payload=plain))
+    assert digest == "78eb185a3df53099fc78ddc870b9ecb89b24f9cdb11d98c174241be0493748d5"
+    capped = own_digest("objects", WorkItem(key="p.box_002", payload=boxes[2]))
+    assert capped != digest
+    with pytest.raises(ValueError, match="max_middle_extent must be >= 0"):
+        enumerate_set({**spec, "max_middle_extent": -1.0}, tmp_path)
 
 
 def test_duck_convex_parts(tmp_path):
