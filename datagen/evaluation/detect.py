@@ -218,7 +218,7 @@ def detect_grasp(
     p, tsdf, weight, origin = _inputs(tsdf, weight, origin, params)
     timings = {step: 0.0 for step in STEPS}
     counts = dict.fromkeys(("vertices", "first_contacts", "pairs", "checked_pairs", "feasible_poses"), 0)
-    counts |= {"kept_poses": 0, "clusters": 0, "rounds": 0}
+    counts |= {"kept_poses": 0, "clusters": 0, "rounds": 0, "first_free_pair": -1}
     none = Detection(None, counts, timings)
     p1, p2 = tsdf_contact_pairs(tsdf, weight, origin, voxel, p, counts=counts, timings=timings)
     if not len(p1):
@@ -247,6 +247,8 @@ def detect_grasp(
                 states, origin, voxel, gripper, p1[rows], p2[rows], p, counts, scores[rows]
             )
         pose_pair += start
+        if counts["first_free_pair"] >= 0:
+            counts["first_free_pair"] += start
         start += size
         counts["rounds"] += 1
     counts["checked_pairs"] = min(start, limit)
@@ -637,6 +639,7 @@ def _free_poses(
     counts["feasible_poses"] += int(feasible.sum())
     if not feasible.any():
         return np.zeros((0, 4, 4)), np.zeros(0), np.zeros(0, np.int64)
+    counts["first_free_pair"] = int(pair[np.argmax(feasible)])  # poses are in pair order
     kept = np.flatnonzero(feasible & (full >= (1.0 - p.free_tolerance) * full[feasible].max()))
     return frames[kept], openings[pair[kept]], pair[kept]
 

@@ -372,6 +372,14 @@ def test_ranked_finds_the_free_pair_below_colliding_best_pairs():
     assert ranked.grasp is not None and ranked.counts["rounds"] >= 1
     assert ranked.grasp.pose[0, 3] > 0.04  # on box B
     assert ranked.grasp.score < relative.scores[0]
+    # the first pair with a free pose: B's best, below all of A's; the same in rounds of 4 pairs
+    first = ranked.counts["first_free_pair"]
+    assert (
+        (ranked.p1[:first, 0] < 0).all()
+        and ranked.p1[first, 0] > 0.04
+        and relative.counts["first_free_pair"] == -1
+    )
+    assert detect_grasp(*volume, {"selection": "ranked", "max_pairs": 4}).counts["first_free_pair"] == first
     truth = TrueScene(*zip(*[posed_box(c, s) for c, s in (big, small)], strict=True))
     assert not any(truth.collisions(GRIPPER, ranked.grasp.pose, ranked.grasp.opening).values())
     permille = detect_grasp(*volume, {"selection": "top_permille", "top_permille": 3.0})
