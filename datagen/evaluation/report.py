@@ -166,6 +166,7 @@ def evaluation_summary(directory: Path) -> dict[str, Any]:
                     "cfr_tray_exempt": _rate([a["collision_free_tray_exempt"] for a in found]),
                     **_execution(rows),
                     **_pair_cell(rows, seed=len(cells)),
+                    "found_within": _found_within(rows),
                     "keys": [a["key"] for a in rows],
                 }
             )
@@ -244,6 +245,21 @@ def _pair_cell(rows: list[dict[str, Any]], seed: int) -> dict[str, Any]:
         name: _mean([a[name] for a in rows], seed)
         for name in ("pair_ap", "precision_at_1", "precision_at_10", "good_share")
     }
+
+
+# Pair budgets the report gives the found rate at (the detection's pairs, best first).
+FOUND_WITHIN = (1, 4, 16)
+
+
+def _found_within(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per budget B of `FOUND_WITHIN`: the share of the scenes whose first pair with a feasible
+    pose (`counts.first_free_pair`, the score rank) is among the scorer's best B, which is the
+    found rate `ranked` selection would have with ``pair_budget`` B; None for an evaluation made
+    before that count existed."""
+    first = [json.loads(a["candidates"]).get("first_free_pair") for a in rows]
+    if not rows or None in first:
+        return {str(b): None for b in FOUND_WITHIN}
+    return {str(b): _rate([0 <= f < b for f in first]) for b in FOUND_WITHIN}
 
 
 def _overall(attempts: list[dict[str, Any]], rounds: list[dict[str, Any]], seed: int) -> dict[str, Any]:
@@ -488,12 +504,21 @@ def _pairs_table(cells: list[dict[str, Any]]) -> list[str]:
         "Pairs: the scorer's ranking of each scene's scored pairs against their truth (true-good: AS ≥ "
         "the threshold at the true surfaces and a pose touching nothing); means over the scenes.",
         "",
-        "| set | # | scenes | pair AP | precision@1 | precision@10 | true-good share |",
-        "|---|---|---|---|---|---|---|",
+        "Found within B: % of the scenes whose first pair with a free pose (TSDF check) is among the "
+        "scorer's B best, the found rate of `ranked` selection with pair_budget B.",
+        "",
+        "| set | # | scenes | pair AP | precision@1 | precision@10 | true-good share | "
+        + " | ".join(f"found within {b} %" for b in FOUND_WITHIN)
+        + " |",
+        "|---|---|---|---|---|---|---|" + "---|" * len(FOUND_WITHIN),
     ]
     for c in cells:
         metrics = [
             _interval(c[name], 3) for name in ("pair_ap", "precision_at_1", "precision_at_10", "good_share")
+        ]
+        within = c.get("found_within", {})
+        metrics += [
+            "–" if within.get(str(b)) is None else _interval(within[str(b)], 1, 100) for b in FOUND_WITHIN
         ]
         lines.append(
             f"| {c['set']} | {c['clutter']} | {c['pair_ap']['scenes']} | " + " | ".join(metrics) + " |"

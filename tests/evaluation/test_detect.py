@@ -224,7 +224,8 @@ def test_detection_never_keeps_a_pose_in_unobserved_space(box_scene):
     # outside = "above": a point outside the volume is free only above it, as the helper reads it
     scene, p = box_scene
     tsdf, weight = scene["tsdf"][0], scene["weight"][0]
-    args = (p.volume_origin, p.voxel_size, AnalyticScorer(), GRIPPER, {"cascade": True, "outside": "above"})
+    params = {"cascade": True, "outside": "above", "pair_budget": 0}  # all pairs: the half volume's too
+    args = (p.volume_origin, p.voxel_size, AnalyticScorer(), GRIPPER, params)
     full = detect_grasp(tsdf, weight, *args)
     assert full.grasp is not None
     # Unobserve the voxels beyond x = box centre + 3 cm (their tsdf still reads 1, free to the
@@ -368,7 +369,7 @@ def test_ranked_finds_the_free_pair_below_colliding_best_pairs():
     relative = detect_grasp(*volume, {"selection": "relative"})
     assert relative.grasp is None and relative.counts["checked_pairs"] > 0
     assert relative.scores[: relative.counts["checked_pairs"]].min() > 0.95  # only A's pairs
-    ranked = detect_grasp(*volume, {"selection": "ranked"})
+    ranked = detect_grasp(*volume, {"selection": "ranked", "pair_budget": 0})
     assert ranked.grasp is not None and ranked.counts["rounds"] >= 1
     assert ranked.grasp.pose[0, 3] > 0.04  # on box B
     assert ranked.grasp.score < relative.scores[0]
@@ -379,7 +380,10 @@ def test_ranked_finds_the_free_pair_below_colliding_best_pairs():
         and ranked.p1[first, 0] > 0.04
         and relative.counts["first_free_pair"] == -1
     )
-    assert detect_grasp(*volume, {"selection": "ranked", "max_pairs": 4}).counts["first_free_pair"] == first
+    assert detect_grasp(*volume, {"pair_budget": 0, "max_pairs": 4}).counts["first_free_pair"] == first
+    # a budget of `first` pairs stops just short of it, one more reaches it
+    assert detect_grasp(*volume, {"pair_budget": first}).grasp is None
+    assert detect_grasp(*volume, {"pair_budget": first + 1}).counts["first_free_pair"] == first
     truth = TrueScene(*zip(*[posed_box(c, s) for c, s in (big, small)], strict=True))
     assert not any(truth.collisions(GRIPPER, ranked.grasp.pose, ranked.grasp.opening).values())
     permille = detect_grasp(*volume, {"selection": "top_permille", "top_permille": 3.0})

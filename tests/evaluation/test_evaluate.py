@@ -21,7 +21,7 @@ from datagen.errors import ManifestError
 from datagen.evaluation.config import load_evaluation
 from datagen.evaluation.execute import ATTEMPT_REASONS
 from datagen.evaluation.removal import FATES
-from datagen.evaluation.report import bootstrap_interval, wilson_interval
+from datagen.evaluation.report import FOUND_WITHIN, bootstrap_interval, wilson_interval
 from datagen.evaluation.run import run_evaluation
 from datagen.pipeline.manifest import load_manifest
 from datagen.pipeline.record import Record
@@ -339,7 +339,7 @@ def test_bad_evaluation_manifests_are_refused_before_any_work(tiny, tmp_path):
 
 
 def test_report_puts_evaluations_side_by_side(tiny, tmp_path, capsys):
-    base, _, _ = tiny
+    base, _, manifest = tiny
     other = tmp_path / "random"
     run_evaluation(
         load_evaluation(write(tmp_path, TINY.format(extra='scorer = "random"\n'))), other, progress=False
@@ -366,6 +366,14 @@ def test_report_puts_evaluations_side_by_side(tiny, tmp_path, capsys):
         assert c["found_rate"]["value"] == pytest.approx(np.mean([a["found"] for a in mine]))
         assert c["gsr_per_scene"]["value"] == pytest.approx(np.mean([a["success"] for a in mine]))
         assert c["gsr_per_scene"]["value"] <= c["found_rate"]["value"]
+        # found within B of the best pairs: rises with B, and is the found rate from the budget on
+        budget = manifest["evaluate"]["detect"]["pair_budget"]
+        within = [c["found_within"][str(b)]["value"] for b in FOUND_WITHIN]
+        assert within == sorted(within)
+        for b, value in zip(FOUND_WITHIN, within, strict=True):
+            assert value <= c["found_rate"]["value"]
+            if b >= budget:
+                assert value == c["found_rate"]["value"]
         gcr = next(r["gcr"] for r in summary["rounds"] if r["clutter"] == c["clutter"])
         assert c["gcr"] == gcr
     rounds = dict(iter_items(Record.load(base / "j1"), "clutter"))
