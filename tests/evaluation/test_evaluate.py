@@ -21,7 +21,7 @@ from datagen.errors import ManifestError
 from datagen.evaluation.config import load_evaluation
 from datagen.evaluation.execute import ATTEMPT_REASONS
 from datagen.evaluation.removal import FATES
-from datagen.evaluation.report import FOUND_WITHIN, bootstrap_interval, wilson_interval
+from datagen.evaluation.report import FOUND_WITHIN, _found_within, bootstrap_interval, wilson_interval
 from datagen.evaluation.run import run_evaluation
 from datagen.pipeline.manifest import load_manifest
 from datagen.pipeline.record import Record
@@ -397,6 +397,14 @@ def test_report_puts_evaluations_side_by_side(tiny, tmp_path, capsys):
     assert comparison["overall"]["found_rate"]["difference"] == pytest.approx(found_a - found_b)
     assert "## Comparisons (the same scenes)" in text and "| analytic − random | all |" in text
     assert "| prims | 3 | analytic |" in capsys.readouterr().out
+
+
+def test_found_within_counts_the_scenes_whose_first_free_pair_is_among_the_best():
+    rows = [{"candidates": json.dumps({"first_free_pair": f})} for f in (0, 3, 5, -1)]  # -1: none
+    within = _found_within(rows)
+    assert [within[str(b)]["count"] for b in FOUND_WITHIN] == [1, 2, 3]  # budgets 1, 4, 16
+    assert within["16"]["value"] == 0.75
+    assert _found_within([{"candidates": "{}"}])["4"] is None  # an evaluation before the count
 
 
 def test_export_writes_an_attempt_as_glb_and_strip(tiny, tmp_path, capsys):
