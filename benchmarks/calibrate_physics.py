@@ -404,9 +404,13 @@ FlexConfig = tuple[str, PhysicsProfile, TrialProtocol]
 
 def flex_configs() -> list[FlexConfig]:
     """The defaults, then one change at a time around them: the pads' face inset, the rim's
-    friction, the hold after the closing's force threshold, the timestep."""
+    friction, the hold after the closing's force threshold, the loads' duration, the timestep;
+    and the previous defaults (3 ms steps, 0.5 s loads)."""
     base, protocol = PhysicsProfile(), TrialProtocol()
-    out = [("defaults", base, protocol)]
+    out = [
+        ("defaults", base, protocol),
+        ("3 ms, loads 0.5 s (before)", replace(base, timestep=0.003), replace(protocol, load_time=0.5)),
+    ]
     out += [
         (f"face inset {x * 1e3:g} mm", replace(base, pad_face_inset=x), protocol)
         for x in (0.0, 0.0005, 0.001)
@@ -415,7 +419,8 @@ def flex_configs() -> list[FlexConfig]:
         (f"rim friction {mu:g}", replace(base, pad_rim_friction=mu), protocol) for mu in (0.05, 0.15, 0.25)
     ]
     out += [(f"hold {t:g} s", base, replace(protocol, close_settle=t)) for t in (0.05, 0.15)]
-    out += [(f"timestep {dt * 1e3:g} ms", replace(base, timestep=dt), protocol) for dt in (0.002, 0.001)]
+    out += [(f"loads {t:g} s", base, replace(protocol, load_time=t)) for t in (0.2, 0.25, 0.5)]
+    out += [(f"timestep {dt * 1e3:g} ms", replace(base, timestep=dt), protocol) for dt in (0.003, 0.001)]
     return out
 
 

@@ -34,9 +34,13 @@ class PhysicsProfile:
       centre held 72-94 % against the reference's 44 %).
     - ``cone`` elliptic: the exact Coulomb cone; the pyramid holds 10-69 % of the household
       positives. ``noslip_iterations`` 0: noslip costs 26 % more time and holds the rim contacts.
-    - ``timestep`` 3 ms, implicitfast, Newton: the offset fall-off and household rates of 2 and
-      4 ms within 0.04 / 4 %; the pads sink ≤ 0.96 mm into the positives, within the 2 mm by which
-      the finger hulls sit behind the pads (`HandSpec.pad_depth`).
+    - ``timestep`` 2 ms, implicitfast, Newton: against FleX's labels of ACRONYM's example mug
+      (the calibration object) and table (held out), 87.1 % / 81.0 % agreement, precision 91.3 /
+      93.6 %, where 3 ms gave 85.8 / 74.8 % and 88.2 / 95.0 %; the offset fall-off and the
+      Coulomb cases as at 3 ms, the pads sink ≤ 0.78 mm into the positives, within the 2 mm by
+      which the finger hulls sit behind the pads (`HandSpec.pad_depth`). The protocol's 0.3 s
+      loads (`TrialProtocol.load_time`) pay for the smaller step: 42 primitive trials per CPU
+      second (49 at 3 ms with 0.5 s loads).
     - Pads: ``pad_rim_radius`` 4 mm, ``pad_rim_friction`` 0.1, ``pad_face_inset`` 0.75 mm:
       held 100 / 89 / 39 / 0 / 0 % at 0-3 / 3-6 / 6-9 / 9-12 / 12-15 mm off the pad centre
       (reference 100 / 89 / 44 / 9 / 0 %). Sharp box pads held 100 / 100 / 94 / 78 / 44 %, a
