@@ -421,6 +421,7 @@ def flex_configs() -> list[FlexConfig]:
     out += [(f"hold {t:g} s", base, replace(protocol, close_settle=t)) for t in (0.05, 0.15)]
     out += [(f"loads {t:g} s", base, replace(protocol, load_time=t)) for t in (0.2, 0.25, 0.5)]
     out += [(f"timestep {dt * 1e3:g} ms", replace(base, timestep=dt), protocol) for dt in (0.003, 0.001)]
+    out += [("1.5 ms, loads 0.2 s", replace(base, timestep=0.0015), replace(protocol, load_time=0.2))]
     return out
 
 
