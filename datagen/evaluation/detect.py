@@ -604,7 +604,8 @@ def _free_poses(
     selection could no longer keep: below keep_ratio × the first pair with a feasible pose.
     Exact where every feasible pose reads all its points free (no occupied or unknown point
     allowed: the defaults), so that their free counts tie; `counts["feasible_poses"]` then
-    counts the feasible poses among those counted."""
+    counts the feasible poses among those counted. `counts["first_free_pair"]` gets the index,
+    among these pairs, of the first with a feasible pose (the caller adds the round's offset)."""
     closed, slide = gripper_points(gripper, p.point_spacing)
     n_points = len(closed)
     frames, pair, openings = detection_poses(gripper, p1, p2, p)

@@ -349,6 +349,5 @@ def enumerate_set(spec: dict, base_dir: Path) -> list[ObjectSource]:
         raise ValueError(
             f"object set {name!r}: unknown builtin {builtin!r}; valid: {list(BUILTIN_SETS)} or ''"
         )
-    if cap:
-        items = [replace(item, max_middle_extent=cap) for item in items]
-    return [items[i] for i in _spread(len(items), limit)]
+    chosen = [items[i] for i in _spread(len(items), limit)]
+    return [replace(item, max_middle_extent=cap) for item in chosen] if cap else chosen
