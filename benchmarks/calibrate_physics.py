@@ -404,12 +404,22 @@ FlexConfig = tuple[str, PhysicsProfile, TrialProtocol]
 
 def flex_configs() -> list[FlexConfig]:
     """The defaults, then one change at a time around them: the pads' face inset, the rim's
-    friction, the hold after the closing's force threshold, the loads' duration, the timestep;
-    and the previous defaults (3 ms steps, 0.5 s loads)."""
+    friction, the hold after the closing's force threshold, the loads' duration, the closing's
+    step, the timestep; and the previous defaults (2 ms throughout, 0.3 s loads and hold; before
+    them 3 ms and 0.5 s loads)."""
     base, protocol = PhysicsProfile(), TrialProtocol()
     out = [
         ("defaults", base, protocol),
-        ("3 ms, loads 0.5 s (before)", replace(base, timestep=0.003), replace(protocol, load_time=0.5)),
+        (
+            "2 ms throughout, loads 0.3 s, hold 0.3 s (before)",
+            replace(base, closing_timestep=0.0),
+            replace(protocol, load_time=0.3, close_settle=0.3),
+        ),
+        (
+            "3 ms, loads 0.5 s, hold 0.3 s (before that)",
+            replace(base, timestep=0.003, closing_timestep=0.0),
+            replace(protocol, load_time=0.5, close_settle=0.3),
+        ),
     ]
     out += [
         (f"face inset {x * 1e3:g} mm", replace(base, pad_face_inset=x), protocol)
@@ -418,10 +428,16 @@ def flex_configs() -> list[FlexConfig]:
     out += [
         (f"rim friction {mu:g}", replace(base, pad_rim_friction=mu), protocol) for mu in (0.05, 0.15, 0.25)
     ]
-    out += [(f"hold {t:g} s", base, replace(protocol, close_settle=t)) for t in (0.05, 0.15)]
-    out += [(f"loads {t:g} s", base, replace(protocol, load_time=t)) for t in (0.2, 0.25, 0.5)]
-    out += [(f"timestep {dt * 1e3:g} ms", replace(base, timestep=dt), protocol) for dt in (0.003, 0.001)]
-    out += [("1.5 ms, loads 0.2 s", replace(base, timestep=0.0015), replace(protocol, load_time=0.2))]
+    out += [(f"hold {t:g} s", base, replace(protocol, close_settle=t)) for t in (0.05, 0.3)]
+    out += [(f"loads {t:g} s", base, replace(protocol, load_time=t)) for t in (0.2, 0.3, 0.5)]
+    out += [
+        (f"closing step {dt * 1e3:g} ms", replace(base, closing_timestep=dt), protocol)
+        for dt in (0.002, 0.001)
+    ]
+    out += [
+        (f"timestep {dt * 1e3:g} ms", replace(base, timestep=dt, closing_timestep=dt), protocol)
+        for dt in (0.003, 0.0015)
+    ]
     return out
 
 

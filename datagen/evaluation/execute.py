@@ -284,7 +284,7 @@ class _Run:
 
     def __init__(self, scene: SceneModel, protocol: TrialProtocol):
         self.scene, self.protocol = scene, protocol
-        self.steps = 0
+        self.time = 0.0  # simulated s
         self.poses: list[np.ndarray] = []
         self.hands: list[np.ndarray] = []
         self.openings: list[float] = []
@@ -310,7 +310,7 @@ class _Run:
         for i in range(n):
             d.mocap_pos[0] = start + (target - start) * ((i + 1) / n)
             mujoco.mj_step(m, d)
-            self.steps += 1
+            self.time += m.opt.timestep
             if not self.ok():
                 return False, i + 1, HAND
             if watch:
@@ -320,13 +320,13 @@ class _Run:
         return True, n, HAND
 
 
-def _finish(attempt: Attempt, run: _Run, dt: float) -> Attempt:
+def _finish(attempt: Attempt, run: _Run) -> Attempt:
     while len(run.poses) < len(PHASES):
         run.picture()
     attempt.phase_poses = np.stack(run.poses)
     attempt.phase_hand = np.stack(run.hands)
     attempt.phase_opening = np.asarray(run.openings)
-    attempt.simulated_time = run.steps * dt
+    attempt.simulated_time = run.time
     return attempt
 
 
@@ -371,7 +371,8 @@ def _close(run: _Run, attempt: Attempt, pose: np.ndarray, protocol: TrialProtoco
             return states
 
         [(end, closed)] = close_fingers(scene.trial, protocol, roll, state[None], pose[:3, 3], quat)
-    run.steps += end + 1
+    closing_time = (end + 1) * scene.trial.profile.closing_dt
+    run.time += closing_time
     if closed is None:
         attempt.reason = "diverged"
         return False
@@ -379,7 +380,7 @@ def _close(run: _Run, attempt: Attempt, pose: np.ndarray, protocol: TrialProtoco
     d.ctrl[:] = -protocol.close_speed  # the fingers go on squeezing
     d.mocap_pos[0], d.mocap_quat[0] = pose[:3, 3], quat
     mujoco.mj_forward(m, d)
-    attempt.closing_time = (end + 1) * m.opt.timestep
+    attempt.closing_time = closing_time
     run.picture()
     if (d.qpos[7:9] <= protocol.closed_tol).all():
         attempt.reason = "closed_empty"
@@ -442,7 +443,6 @@ def execute_grasp(
     scene's exact meshes at the current poses (the pregrasp check), `gripper` the gripper
     definition the hand was made from. The scene is left where the attempt ended."""
     m, d = scene.model, scene.data
-    dt = m.opt.timestep
     approach = pose[:3, 2]
     pre = pose.copy()
     pre[:3, 3] = pose[:3, 3] - params.pregrasp_distance * approach
@@ -451,9 +451,9 @@ def execute_grasp(
     run = _Run(scene, protocol)
     run.picture()
     if any(truth.collisions(gripper, pre, opening).values()):
-        return _finish(Attempt("pregrasp_collision"), run, dt)
+        return _finish(Attempt("pregrasp_collision"), run)
     attempt = Attempt("success")
     # each step returns False where the attempt ends there, its reason set
     if _approach(run, attempt, pose, pre, params) and _close(run, attempt, pose, protocol):
         _lift_and_hold(run, attempt, pose, params)
-    return _finish(attempt, run, dt)
+    return _finish(attempt, run)

@@ -38,9 +38,12 @@ class PhysicsProfile:
       (the calibration object) and table (held out), 87.1 % / 81.0 % agreement, precision 91.3 /
       93.6 %, where 3 ms gave 85.8 / 74.8 % and 88.2 / 95.0 %; the offset fall-off and the
       Coulomb cases as at 3 ms, the pads sink ≤ 0.78 mm into the positives, within the 2 mm by
-      which the finger hulls sit behind the pads (`HandSpec.pad_depth`). The protocol's 0.3 s
-      loads (`TrialProtocol.load_time`) pay for the smaller step: 42 primitive trials per CPU
-      second (49 at 3 ms with 0.5 s loads).
+      which the finger hulls sit behind the pads (`HandSpec.pad_depth`).
+    - ``closing_timestep`` 1.5 ms: the closing, where the pads strike the object, runs at the
+      finer step (the contacts keep 2·timestep as their time constant): the mug 88.3 %, precision
+      91.2 %; the held-out table 82.7 %, precision 91.9 %. The protocol's 0.25 s loads and 0.15 s
+      settle (`TrialProtocol`) pay for it: 44 primitive trials per CPU second against 40.5 at
+      2 ms throughout with 0.3 s loads and settle, in the same run.
     - Pads: ``pad_rim_radius`` 4 mm, ``pad_rim_friction`` 0.1, ``pad_face_inset`` 0.75 mm:
       held 100 / 89 / 39 / 0 / 0 % at 0-3 / 3-6 / 6-9 / 9-12 / 12-15 mm off the pad centre
       (reference 100 / 89 / 44 / 9 / 0 %). Sharp box pads held 100 / 100 / 94 / 78 / 44 %, a
@@ -59,6 +62,8 @@ class PhysicsProfile:
     """
 
     timestep: float = _DEFAULT["timestep"]
+    # s, the step while the fingers close (`closing_dt`: never above timestep; 0 = timestep)
+    closing_timestep: float = _DEFAULT["closing_timestep"]
     integrator: str = _DEFAULT["integrator"]  # euler | rk4 | implicit | implicitfast
     solver: str = _DEFAULT["solver"]  # pgs | cg | newton
     cone: str = _DEFAULT["cone"]  # pyramidal | elliptic
@@ -102,6 +107,12 @@ class PhysicsProfile:
     @property
     def effective_timeconst(self) -> float:
         return 2 * self.timestep if self.contact_timeconst is None else float(self.contact_timeconst)
+
+    @property
+    def closing_dt(self) -> float:
+        """The step (s) while the fingers close: `closing_timestep` where it is set and smaller
+        than `timestep` (a manifest asking for a finer step throughout gets it), else `timestep`."""
+        return float(min(self.closing_timestep or self.timestep, self.timestep))
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> PhysicsProfile:

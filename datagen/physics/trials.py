@@ -42,7 +42,8 @@ batch it ran in, the chunk size or the thread count.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -140,18 +141,19 @@ _AXES = {"x": 0, "y": 1, "z": 2}
 
 
 def _schedules(tm: TrialModel, protocol: TrialProtocol) -> tuple[np.ndarray, np.ndarray, int]:
-    """Shared control rows for closing [nA, nc] and load + shake [nB, nc], and the settle steps.
+    """Shared control rows for closing [nA, nc] (steps of `PhysicsProfile.closing_dt`) and
+    load + shake [nB, nc] (steps of the model's timestep), and the settle steps (closing steps).
 
     Every row: ctrl = -close_speed on both fingers (the actuator target keeps moving inward until
     its clamp, so the fingers squeeze at max force throughout), the object's generalized load,
     and the mocap pose (world = initial gripper frame).
     """
-    hand, dt = tm.hand, tm.model.opt.timestep
+    hand, dt, dt_close = tm.hand, tm.model.opt.timestep, tm.profile.closing_dt
     t_close = min(
         protocol.close_timeout,
         (hand.max_opening / 2 + tm.profile.close_overshoot) / protocol.close_speed + protocol.close_settle,
     )
-    n_a = max(1, int(round(t_close / dt)))
+    n_a = max(1, int(round(t_close / dt_close)))
     n_load = int(round(protocol.load_time / dt))
     period = 1.0 / protocol.shake_frequency
     n_shake = int(round(protocol.shake_cycles * period / dt))
@@ -189,7 +191,7 @@ def _schedules(tm: TrialModel, protocol: TrialProtocol) -> tuple[np.ndarray, np.
     force[s0:, 2] = protocol.shake_load_g * weight * np.clip(t_all / max(protocol.load_ramp, dt), 0.0, 1.0)
     obj_lin = slice(tm.qfrc_slice.start + tm.obj_dof.start, tm.qfrc_slice.start + tm.obj_dof.start + 3)
     u_b[:, obj_lin] = force
-    n_settle = int(round(protocol.close_settle / dt))
+    n_settle = int(round(protocol.close_settle / dt_close))
     return u_a, u_b, n_settle
 
 
@@ -298,6 +300,17 @@ def _finger_force(tm: TrialModel, states: np.ndarray) -> np.ndarray:
     return -np.clip(f, -tm.hand.max_force, tm.hand.max_force)
 
 
+@contextmanager
+def _timestep(model: mujoco.MjModel, dt: float) -> Iterator[None]:
+    """Step `model` at `dt` s inside the block (its contacts' time constants stay as built)."""
+    before = model.opt.timestep
+    model.opt.timestep = dt
+    try:
+        yield
+    finally:
+        model.opt.timestep = before
+
+
 # Closing runs in segments of this many seconds: each trial stops within one segment of its end
 # (the fingers meet the object after ~0.1 s of the up to 1 s allowed). A segment restarts from the
 # recorded state, so the boundaries are fixed times and a trial's result stays batch-independent.
@@ -314,6 +327,7 @@ def _closing(
 ) -> list[tuple[int, np.ndarray | None]]:
     """Run the closing phase of trials from states `x0` [n, nstate] under controls `u_a` [nA, nc].
 
+    The caller runs it with `tm.model` (which `roll` steps) at the closing step (`_timestep`).
     A trial's closing ends `n_settle` steps after both fingers first push with the threshold
     force (unless the fingers were fully closed before), at the first fully closed step, or at
     step nA - 1. Returns per trial (end step, state after it), the state None if it diverged.
@@ -381,7 +395,8 @@ def close_fingers(
     u_a, _, n_settle = _schedules(tm, protocol)
     u_a[:, tm.mocap_pos_slice] = mocap_pos
     u_a[:, tm.mocap_quat_slice] = mocap_quat
-    return _closing(tm, protocol, roll, x0, u_a, n_settle)
+    with _timestep(tm.model, tm.profile.closing_dt):
+        return _closing(tm, protocol, roll, x0, u_a, n_settle)
 
 
 def _blank_outputs(n_trials: int) -> dict[str, np.ndarray]:
@@ -436,7 +451,7 @@ def _record_closing(
     states in `x_mid` [M, nstate], ``closing_time`` (s), the object's motion relative to the hand
     from `start_rel` (`_relative` of the initial states: m, rad), the hand-object penetration (m)
     at the end of closing, and the reasons found there (diverged, closed_empty, no_grasp)."""
-    dt = tm.model.opt.timestep
+    dt = tm.profile.closing_dt
     for i, (end, st) in zip(idx, ends, strict=True):
         if st is None:
             out["diverged"][i] = True
@@ -607,7 +622,8 @@ def run_trials(
         for lo in range(0, len(todo), chunk):
             report(_CLOSING_SHARE * lo / len(todo))
             idx = todo[lo : lo + chunk]
-            ends = _closing(tm, protocol, roll, x0[idx], u_a, n_settle)
+            with _timestep(m, profile.closing_dt):
+                ends = _closing(tm, protocol, roll, x0[idx], u_a, n_settle)
             _record_closing(tm, protocol, data[0], out, x_mid, start_rel, idx, ends)
 
         # 3-4. load and shake, for the trials holding the object

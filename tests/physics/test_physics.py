@@ -353,6 +353,25 @@ def test_profile_round_trip():
     assert PhysicsProfile.from_dict(p.as_dict()) == p
 
 
+def test_closing_runs_at_the_closing_timestep():
+    # Nothing between the fingers (the sphere lies 8 cm aside): no contact, so the closing's
+    # trajectory depends on its step alone. A 4 ms model closing at 1 ms closes exactly as a
+    # 1 ms model does, and differently from 4 ms throughout.
+    sphere = ObjectSpec.from_primitive({"type": "sphere", "radius": 0.02})
+    empty = grasp([0.1, -0.02, 0.0], [0.1, 0.02, 0.0], [0.0, 0.0, -1.0])
+    fine = run_trials(sphere, empty, PhysicsProfile(timestep=0.001, closing_timestep=0.0))
+    mixed = run_trials(sphere, empty, PhysicsProfile(timestep=0.004, closing_timestep=0.001))
+    coarse = run_trials(sphere, empty, PhysicsProfile(timestep=0.004, closing_timestep=0.0))
+    assert reason(fine) == reason(mixed) == reason(coarse) == "closed_empty"
+    assert mixed["closing_time"][0] == fine["closing_time"][0] != coarse["closing_time"][0]
+    # the fingers travel half the opening at close_speed, behind their servo by ~kv / kp = 5 ms
+    opening = HandSpec().opening(np.array([0.04]))[0]
+    travel = (opening / 2 - TrialProtocol().closed_tol) / TrialProtocol().close_speed
+    assert fine["closing_time"][0] == pytest.approx(travel + 0.005, abs=0.003)
+    # a finer step throughout is never coarsened while closing
+    assert PhysicsProfile(timestep=0.001, closing_timestep=0.0015).closing_dt == 0.001
+
+
 def test_box_turning_while_closing_is_in_hand_not_at_contacts():
     # A 30 x 30 x 40 mm box pinched across two opposite vertical edges, g 40° off the x faces'
     # normal: the flat pads meet two corners whose squeeze forces form a couple of arm/width =
