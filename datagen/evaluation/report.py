@@ -193,7 +193,10 @@ def evaluation_summary(directory: Path) -> dict[str, Any]:
         "mean_seconds": {step: float(np.mean(v)) for step, v in sorted(steps.items())},
         # per scene and per round, what the comparison of evaluations pairs up
         "scenes": {
-            a["key"]: {name: a[name] for name in ("found", "success", "as_score", "pair_ap", "scene_hash")}
+            a["key"]: {
+                name: a[name]
+                for name in ("found", "success", "collision_free", "as_score", "pair_ap", "scene_hash")
+            }
             for a in attempts
         },
         "round_gcr": {r["key"]: r["gcr"] for r in rounds},
@@ -691,9 +694,12 @@ def _value(v: float | None) -> float:
 _COMPARED = (
     ("found_rate", "found", "mcnemar"),
     ("gsr_per_scene", "success", "mcnemar"),
+    ("cfr", "collision_free", "mcnemar"),
     ("as_mean", "as_score", "bootstrap"),
     ("pair_ap", "pair_ap", "bootstrap"),
 )
+# defined only where a grasp was found: compared on the scenes where both found one
+_FOUND_ONLY = ("cfr", "as_mean")
 
 
 def _paired(values_a: list[Any], values_b: list[Any], test: str, seed: int) -> dict[str, Any]:
@@ -705,8 +711,9 @@ def _paired(values_a: list[Any], values_b: list[Any], test: str, seed: int) -> d
 def compare(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
     """Evaluation `a` against `b` on the scenes (and clutter-removal rounds) both evaluated: per cell
     and over all of them, per metric the difference a − b, its p-value (McNemar's exact test for
-    found and per-scene success, a paired bootstrap over the scenes for AS of the scenes both found a
-    grasp in, pair AP and GCR per round) and, for the bootstrap, its 95% interval. Only the scenes
+    found and per-scene success, and for CFR on the scenes both found a grasp in; a paired
+    bootstrap over the scenes for AS of those scenes, pair AP and GCR per round) and, for the
+    bootstrap, its 95% interval. Only the scenes
     with the same key, objects and poses in both are paired; with none, or with a key whose scene
     differs, `same_scenes` is false and nothing is compared (the rounds go with the scenes)."""
     head = {
@@ -724,7 +731,7 @@ def compare(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
         out = {}
         for name, value, test in _COMPARED:
             pairs = [(a["scenes"][k][value], b["scenes"][k][value]) for k in keys]
-            if name == "as_mean":  # AS is defined where a grasp was found
+            if name in _FOUND_ONLY:
                 pairs = [
                     (x, y)
                     for (x, y), k in zip(pairs, keys, strict=True)
@@ -768,13 +775,14 @@ def _comparisons_table(comparisons: list[dict[str, Any]], named: dict[str, str])
         "",
         "## Comparisons (the same scenes)",
         "",
-        "Differences a − b on the scenes both evaluations hold; found and GSR per scene: McNemar's exact "
-        "test; AS (scenes where both found a grasp), pair AP (scenes with a true-good pair) and GCR "
-        "(per clutter-removal round): paired bootstrap over the scenes, 95% interval. p: two-sided.",
+        "Differences a − b on the scenes both evaluations hold; found, GSR per scene and CFR (scenes "
+        "where both found a grasp): McNemar's exact test; AS (the same scenes), pair AP (scenes with a "
+        "true-good pair) and GCR (per clutter-removal round): paired bootstrap over the scenes, 95% "
+        "interval. p: two-sided.",
         "",
-        "| a − b | set | # | scenes | found % (p) | GSR per scene % (p) | AS [95%] (p) | pair AP [95%] (p) "
-        "| GCR % [95%] (p) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| a − b | set | # | scenes | found % (p) | GSR per scene % (p) | CFR % (p) | AS [95%] (p) "
+        "| pair AP [95%] (p) | GCR % [95%] (p) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
 
     def cell(m: dict[str, Any], scale: float, digits: int) -> str:
@@ -789,12 +797,13 @@ def _comparisons_table(comparisons: list[dict[str, Any]], named: dict[str, str])
         label = f"{named[comparison['a_dir']]} − {named[comparison['b_dir']]}"
         if not comparison["same_scenes"]:
             lines.append(
-                f"| {label} | not the same scenes (seed, scene or objects differ): not compared |||||||| "
+                f"| {label} | not the same scenes (seed, scene or objects differ): not compared ||||||||| "
             )
             continue
         for c in [*comparison["cells"], {"set": "all", "clutter": "", **comparison["overall"]}]:
             row = [label, c["set"], str(c["clutter"]), str(c["scenes"])]
-            row += [cell(c["found_rate"], 100, 1), cell(c["gsr_per_scene"], 100, 1), cell(c["as_mean"], 1, 3)]
+            row += [cell(c["found_rate"], 100, 1), cell(c["gsr_per_scene"], 100, 1), cell(c["cfr"], 100, 1)]
+            row += [cell(c["as_mean"], 1, 3)]
             row += [cell(c["pair_ap"], 1, 3), cell(c["gcr"], 100, 1)]
             lines.append("| " + " | ".join(row) + " |")
     return lines

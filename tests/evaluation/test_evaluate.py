@@ -389,12 +389,18 @@ def test_report_puts_evaluations_side_by_side(tiny, tmp_path, capsys):
     (comparison,) = report["comparisons"]
     assert comparison["same_scenes"] and (comparison["a"], comparison["b"]) == ("analytic", "random")
     assert comparison["overall"]["scenes"] == 4
-    for metric in ("found_rate", "gsr_per_scene", "as_mean", "pair_ap", "gcr"):
+    for metric in ("found_rate", "gsr_per_scene", "cfr", "as_mean", "pair_ap", "gcr"):
         assert 0.0 <= comparison["overall"][metric]["p_value"] <= 1.0
         assert all(metric in c for c in comparison["cells"])
     found_a = np.mean([c["found_rate"]["value"] for c in cells])
     found_b = np.mean([c["found_rate"]["value"] for c in random_cells])
     assert comparison["overall"]["found_rate"]["difference"] == pytest.approx(found_a - found_b)
+    # CFR is compared on the scenes where both scorers found a grasp
+    scenes_a, scenes_b = (report["evaluations"][i]["scenes"] for i in (0, 1))
+    both = [k for k in scenes_a if scenes_a[k]["found"] and scenes_b[k]["found"]]
+    free = [np.mean([s[k]["collision_free"] for k in both]) for s in (scenes_a, scenes_b)]
+    assert comparison["overall"]["cfr"]["n"] == len(both)
+    assert comparison["overall"]["cfr"]["difference"] == pytest.approx(free[0] - free[1])
     assert "## Comparisons (the same scenes)" in text and "| analytic − random | all |" in text
     assert "| prims | 3 | analytic |" in capsys.readouterr().out
 
