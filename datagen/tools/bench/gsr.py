@@ -118,7 +118,9 @@ def run_benchmark(clutter: tuple[int, ...] = (5, 20), scenes: int = 2) -> dict[s
                         truth,
                         setup.gripper,
                     )
-                steps += int(round(attempt.simulated_time / dt))
+                closing = attempt.closing_time if np.isfinite(attempt.closing_time) else 0.0
+                steps += int(round((attempt.simulated_time - closing) / dt))
+                steps += int(round(closing / setup.profile.closing_dt))  # its finer steps
                 reason = attempt.reason
             raw_cast, raw_fuse = _raw_views(dropped["surfaces"], settled.poses, seen, view)
             raw = scene_at(specs, dropped["keys"], settled.poses, setup)
