@@ -41,7 +41,7 @@ class PhysicsProfile:
       which the finger hulls sit behind the pads (`HandSpec.pad_depth`).
     - ``closing_timestep`` 1.5 ms: the closing, where the pads strike the object, runs at the
       finer step (the contacts keep 2·timestep as their time constant): the mug 88.3 %, precision
-      91.2 %; the held-out table 82.7 %, precision 91.9 %. The protocol's 0.25 s loads and 0.15 s
+      91.1 %; the held-out table 82.5 %, precision 91.8 %. The protocol's 0.25 s loads and 0.15 s
       settle (`TrialProtocol`) pay for it: 44 primitive trials per CPU second against 40.5 at
       2 ms throughout with 0.3 s loads and settle, in the same run.
     - Pads: ``pad_rim_radius`` 4 mm, ``pad_rim_friction`` 0.1, ``pad_face_inset`` 0.75 mm:
