@@ -127,6 +127,10 @@ class PhysicsProfile:
 
 
 def physics_profile(params: dict[str, Any]) -> PhysicsProfile:
+    """The profile of a resolved [validate] (or [execute]) table `params`."""
     physics = dict(params["physics"])
     physics["contact_timeconst"] = physics["contact_timeconst"] or None  # 0 in a manifest = 2 · timestep
+    # A resolved manifest lacks the key only when it is a record made before the key existed:
+    # its trials closed at the timestep, and regenerating it must too.
+    physics.setdefault("closing_timestep", 0.0)
     return PhysicsProfile.from_dict(physics)

@@ -12,6 +12,7 @@ import mujoco
 import numpy as np
 import pytest
 import trimesh
+from datagen.schemas import section_defaults
 
 from datagen.errors import ItemError
 from datagen.geometry.primitives import primitive_mesh
@@ -23,7 +24,7 @@ from datagen.physics.bodies import ObjectSpec
 from datagen.physics.hand import PAD_TOLERANCE, HandSpec, hand_spec
 from datagen.physics.model import build_model, pad_geometry
 from datagen.physics.pregrasp import mesh_penetration
-from datagen.physics.profile import PhysicsProfile
+from datagen.physics.profile import PhysicsProfile, physics_profile
 from datagen.physics.trials import REASONS, TrialProtocol, _initial_states, run_trials
 
 BOX = {"type": "box", "size": [0.04, 0.05, 0.08]}
@@ -370,6 +371,17 @@ def test_closing_runs_at_the_closing_timestep():
     assert fine["closing_time"][0] == pytest.approx(travel + 0.005, abs=0.003)
     # a finer step throughout is never coarsened while closing
     assert PhysicsProfile(timestep=0.001, closing_timestep=0.0015).closing_dt == 0.001
+
+
+def test_a_record_from_before_the_closing_step_closes_at_its_timestep():
+    # a dataset's record holds its resolved [validate] table; one written before the key existed
+    # lacks it, and regenerating it must repeat its trials as they ran
+    physics = section_defaults("validate.physics")
+    old = {k: v for k, v in physics.items() if k != "closing_timestep"}
+    assert physics_profile({"physics": old}).closing_dt == physics["timestep"]
+    assert (
+        physics_profile({"physics": physics}).closing_dt == physics["closing_timestep"] < physics["timestep"]
+    )
 
 
 def test_box_turning_while_closing_is_in_hand_not_at_contacts():
