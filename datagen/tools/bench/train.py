@@ -18,7 +18,8 @@ inflate for one thread as it inflates wall time:
 - the scores of a crop against the whole volume, same weights and pairs;
 - a DataLoader with 0 and 1 workers feeding the chosen step from `directory`, against the step alone;
 - inference, and the paper's training (about 1,036 steps × 50 epochs of 24 volumes) at the rate.
-On CUDA the paper's step itself (24 volumes × 512 pairs) in float32, bf16 autocast and compiled.
+On CUDA the paper's step itself (24 volumes × 512 pairs) in float32, bf16 autocast and compiled,
+each row with its peak GPU memory.
 """
 
 from __future__ import annotations
@@ -187,6 +188,8 @@ def _measure(lever: _Lever, batch: int, pairs: int, repeat: int, device: torch.d
         try:
             module = _WholeX7(model) if lever.whole_x7 else model
             net = lever.speed.prepare(module)
+            if device.type == "cuda":
+                torch.cuda.reset_peak_memory_stats(device)
             step = _step(net, model, lever.speed, b, device)
             started = time.perf_counter()
             step()
@@ -195,13 +198,14 @@ def _measure(lever: _Lever, batch: int, pairs: int, repeat: int, device: torch.d
             cpu = time.process_time()
             step_s = _timed(step, device, repeat)
             cpu_s = (time.process_time() - cpu) / (repeat + 1)  # the warm-up call included
+            peak = torch.cuda.max_memory_allocated(device) / 2**30 if device.type == "cuda" else None
         except Exception as exc:  # a lever that fails on this machine is a finding, not a crash
             return {"error": f"{type(exc).__name__}: {str(exc).splitlines()[0][:160]}"}
         x = lever.speed.input(InputTransform()(b.tsdf, b.observed))
         with torch.no_grad(), lever.speed.autocast(device):
             forward_s = _timed(lambda: net(x, b.p1, b.p2), device, repeat)
         raw_s = _timed(_conv_stack(module, lever.speed, x, b.p1), device, repeat)
-    return {"step": step_s, "cpu": cpu_s, "first": first, "forward": forward_s, "raw": raw_s}
+    return {"step": step_s, "cpu": cpu_s, "first": first, "forward": forward_s, "raw": raw_s, "peak": peak}
 
 
 def _row(name: str, m: dict[str, Any], batch: int, base: float | None, voxels: float = 1.0) -> str:
@@ -210,11 +214,12 @@ def _row(name: str, m: dict[str, Any], batch: int, base: float | None, voxels: f
     ratio = "" if base is None else f", {batch / m['step'] / base:.2f}x baseline"
     first = f"; first step {m['first']:.0f} s (compiling)" if m["first"] > 3 * m["step"] + 5 else ""
     crop = f" ({voxels:.0%} of the voxels)" if voxels < 1 else ""
+    memory = "" if m["peak"] is None else f", peak GPU memory {m['peak']:.1f} GiB"
     return (
         f"  {name}{crop}: {m['step'] / batch * 1e3:.0f} ms/volume, {batch / m['step']:.2f} volumes/s"
         f"{ratio} ({m['cpu'] / batch * 1e3:.0f} CPU-ms/volume) | forward {m['forward'] / batch * 1e3:.0f} "
         f"ms/volume, raw Conv3d stack "
-        f"{m['raw'] / batch * 1e3:.0f} ms/volume ({m['raw'] / m['forward']:.0%} of it){first}"
+        f"{m['raw'] / batch * 1e3:.0f} ms/volume ({m['raw'] / m['forward']:.0%} of it){memory}{first}"
     )
 
 
@@ -431,6 +436,8 @@ def bench(
         lines.append(_fed(loaded[1], levers[-1].speed, batch, fed_steps, device))
     model = CPN().to(device)
     transform = InputTransform()
+    if cuda:
+        torch.cuda.reset_peak_memory_stats(device)
     b = _Batch.random(1, 1, shape, device, seed=3)
     x = transform(b.tsdf, b.observed)
     features_s = _timed(lambda: volume_logits(model, x, b.p1[0], b.p2[0]), device, repeat)
@@ -441,14 +448,12 @@ def bench(
         levels = model.finish(model.features(x), 2 * many)
         size = torch.tensor(shape, dtype=torch.float32, device=device)
         head_s = _timed(lambda: model.pair_logits(levels, q1[None], q2[None], size), device, repeat)
+    memory = f", peak GPU memory {torch.cuda.max_memory_allocated(device) / 2**30:.1f} GiB" if cuda else ""
     lines.append(
         f"  inference (float32, {torch.get_num_threads()} thread(s)): {1 / features_s:.2f} volumes/s "
         f"(transformed volume to features, one pair); {many / head_s:,.0f} pairs/s through the head "
-        f"on computed features ({many} per chunk)"
+        f"on computed features ({many} per chunk){memory}"
     )
-    if cuda:
-        peak = torch.cuda.max_memory_allocated(device) / 2**30
-        lines.append(f"  peak GPU memory of the run: {peak:.1f} GiB")
     hours = PAPER_VOLUMES / best / 3600
     lines.append(
         f"  the paper's training (1,036 steps x 50 epochs x 24 volumes = {PAPER_VOLUMES:,} volumes) at "
