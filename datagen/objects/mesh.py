@@ -108,6 +108,8 @@ def load_mesh(path: Path, max_faces: int | None = None) -> trimesh.Trimesh:
         faces.append(f + count if count else f)
         count += len(v)
     if not faces:
+        if scene.geometry and all(isinstance(g, trimesh.PointCloud) for g in scene.geometry.values()):
+            raise ItemError(f"{path}: a point cloud, no faces: a triangle mesh is needed")
         raise ItemError(f"{path}: no faces (cannot parse a triangle mesh from this file)")
     # one part (the usual case) is used as is: a multi-million-face STL is not copied again
     v = vertices[0] if len(vertices) == 1 else np.concatenate(vertices)
@@ -236,23 +238,37 @@ class Repair:
         return Repair(self.holes + other.holes, self.volume + other.volume)
 
 
-def _hole_repair(mesh: trimesh.Trimesh) -> Repair:
-    """The `Repair` of filling every boundary of `mesh` (see `Repair`)."""
+def _boundaries(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The mesh's holes: boundary edges [B,2], the vertices they use [U] and each vertex's hole
+    (connected group of boundary edges) [U]."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
     boundary = _boundary_edges(mesh)
-    if len(boundary) == 0:
-        return Repair()
     used, local = np.unique(boundary, return_inverse=True)
     local = local.reshape(-1, 2)
     graph = coo_matrix((np.ones(len(local)), (local[:, 0], local[:, 1])), shape=(len(used), len(used)))
-    n, label = connected_components(graph, directed=False)
+    return boundary, used, connected_components(graph, directed=False)[1]
+
+
+def _hole_repair(mesh: trimesh.Trimesh) -> Repair:
+    """The `Repair` of filling every boundary of `mesh` (see `Repair`)."""
+    boundary, used, label = _boundaries(mesh)
+    if len(boundary) == 0:
+        return Repair()
     volume = 0.0
-    for k in range(n):
+    for k in range(label.max() + 1):
         hull = hull_vertices(mesh.vertices[used[label == k]])
         volume += 0.0 if hull is None else hull_volume(hull)
-    return Repair(n, volume)
+    return Repair(int(label.max()) + 1, volume)
+
+
+def _largest_opening(mesh: trimesh.Trimesh) -> float:
+    """The perimeter (m) of the mesh's largest hole: the length of its boundary edges."""
+    boundary, used, label = _boundaries(mesh)
+    hole = label[np.searchsorted(used, boundary[:, 0])]
+    lengths = np.linalg.norm(mesh.vertices[boundary[:, 0]] - mesh.vertices[boundary[:, 1]], axis=1)
+    return float(np.bincount(hole, lengths).max())
 
 
 #: Separate bodies closer than this (m) are welded by `_merge_bodies`.
@@ -271,15 +287,26 @@ def _close(mesh: trimesh.Trimesh, source: str) -> tuple[trimesh.Trimesh, Repair]
         mesh.update_faces(mesh.unique_faces())
         mesh.remove_unreferenced_vertices()
     repair = Repair() if mesh.is_watertight else _hole_repair(mesh)
+    cap = HOLE_FRACTION * float(np.linalg.norm(mesh.extents))  # the largest opening capped, m
     if not mesh.is_watertight:
         trimesh.repair.fill_holes(mesh)  # triangle and quad holes only
     if not mesh.is_watertight:
         # e.g. the handle of pybullet's mug: a tube whose open ends hide inside the cup wall
-        mesh = _cap_holes(mesh, HOLE_FRACTION * float(np.linalg.norm(mesh.extents)))
+        mesh = _cap_holes(mesh, cap)
     if not mesh.is_watertight:
         boundary, nonmanifold = _open_edges(mesh)
-        extra = f", {nonmanifold} non-manifold edges" if nonmanifold else ""
-        raise ItemError(f"{source}: open mesh, {boundary} boundary edges after repair{extra}")
+        if not boundary:
+            raise ItemError(
+                f"{source}: not a closed surface: {nonmanifold} non-manifold edge(s) (shared by more "
+                "than two faces) after repair; separate the bodies that meet there in the file"
+            )
+        extra = f"; {nonmanifold} non-manifold edges" if nonmanifold else ""
+        raise ItemError(
+            f"{source}: open mesh, {boundary} boundary edges after repair: its largest opening is "
+            f"{_largest_opening(mesh) * 1000:.0f} mm around, and an opening of more than four edges "
+            f"is capped up to {cap * 1000:.0f} mm ({HOLE_FRACTION:g} of the diagonal: a cup stays "
+            f"open); close it in the file{extra}"
+        )
     if not mesh.is_winding_consistent:
         trimesh.repair.fix_winding(mesh)  # Python BFS over faces: only when needed
     # every body outward (a body turned inside out would give a negative volume)

@@ -288,11 +288,17 @@ def check_graspable(extents: np.ndarray, set_name: str, source: str | Path, scal
     if low <= float(extents[-1]) <= high:
         return
     sizes = " x ".join(f"{e:.3g}" for e in extents)
+    where = f"of the set {set_name!r} in the manifest's [[objects.sets]]"
+    if float(extents[-1]) < low:  # a small part, not a unit mistake: no unit makes 3 mm into metres
+        raise ItemError(
+            f"{source}: {sizes} m at scale {scale:g}, below the graspable range {low * 1000:g} mm to "
+            f"{high:g} m: enlarge it with `scale` {where} (e.g. scale = 2 doubles it), or its "
+            "fit_middle_extent"
+        )
     raise ItemError(
         f"{source}: {sizes} m at scale {scale:g}, outside the graspable range {low * 1000:g} mm to "
-        f"{high:g} m (the file is probably in other units): set `scale` of the set {set_name!r} in "
-        "the manifest's [[objects.sets]] (e.g. scale = 0.001 for a file in millimetres), or its "
-        "fit_middle_extent"
+        f"{high:g} m (the file is probably in other units): set `scale` {where} (e.g. scale = 0.001 "
+        "for a file in millimetres), or its fit_middle_extent"
     )
 
 

@@ -75,10 +75,15 @@ def show(
     scene_keys = sorted(record.item_locations("scenes"))
     if keys:
         unknown = [k for k in keys if k not in object_keys and k not in scene_keys]
+        failed = {f["key"]: f for f in record.failed if f["key"] in unknown}
+        if failed:  # a failed item has no preview: say why it failed
+            f = failed[next(k for k in unknown if k in failed)]
+            raise DatagenError(f"{directory}: {f['key']!r} failed in {f['stage']}: {f['reason']}")
         if unknown:
             raise DatagenError(
-                f"{directory}: no object or scene {', '.join(map(repr, unknown))}; "
-                f"{_keys_hint(directory, 'objects')} or {_keys_hint(directory, 'scenes')}"
+                f"{directory}: no object or scene {', '.join(map(repr, unknown))}; list them with "
+                f"`datagen ls {directory} {get_stage('objects').directory}` or "
+                f"`datagen ls {directory} {get_stage('scenes').directory}`"
             )
         chosen_objects = [k for k in keys if k in object_keys]
         chosen_scenes = [k for k in keys if k in scene_keys]

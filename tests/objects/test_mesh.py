@@ -94,6 +94,14 @@ def test_text_file_named_obj(tmp_path):
         load_mesh(path)
 
 
+def test_a_point_cloud_is_named_so(tmp_path):
+    path = tmp_path / "scan.ply"
+    trimesh.PointCloud(np.random.default_rng(0).random((50, 3)) * 0.05).export(path)
+    with pytest.raises(ItemError) as err:
+        load_mesh(path)
+    assert str(err.value) == f"{path}: a point cloud, no faces: a triangle mesh is needed"
+
+
 def test_garbage_binary_stl(tmp_path):
     path = tmp_path / "garbage.stl"
     path.write_bytes(bytes(range(256)) * 3)
@@ -148,6 +156,26 @@ def test_open_mesh_that_cannot_be_repaired(tmp_path):
     with pytest.raises(ItemError, match=r"open_box\.ply: open mesh, \d+ boundary edges after repair") as err:
         _prepare(path)
     assert int(str(err.value).split("open mesh, ")[1].split()[0]) >= 32
+    # the opening is the top's 4 x 40 mm; caps reach half the 69.3 mm diagonal
+    assert (
+        "its largest opening is 160 mm around, and an opening of more than four edges is capped up to 35 mm"
+        in str(err.value)
+    )
+
+
+def test_a_surface_with_a_non_manifold_edge_is_named_so(tmp_path):
+    # two cubes in one body sharing an edge: no boundary, but that edge has four faces
+    a = trimesh.creation.box((0.02, 0.02, 0.02))
+    b = a.copy()
+    b.apply_translation([0.02, 0.02, 0.0])
+    path = tmp_path / "edge.stl"
+    trimesh.util.concatenate([a, b]).export(path)
+    with pytest.raises(ItemError) as err:
+        _prepare(path)
+    assert str(err.value) == (
+        f"{path}: not a closed surface: 1 non-manifold edge(s) (shared by more than two faces) after "
+        "repair; separate the bodies that meet there in the file"
+    )
 
 
 def test_small_hole_is_capped(tmp_path):

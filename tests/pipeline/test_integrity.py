@@ -25,7 +25,7 @@ import trimesh
 from conftest import DATAGEN, contents, write_manifest
 from datagen.cli.main import main
 
-from datagen.errors import DatasetLocked, InputsChanged, ManifestError
+from datagen.errors import DatagenError, DatasetLocked, InputsChanged, ManifestError
 from datagen.pipeline.manifest import load_manifest
 from datagen.pipeline.plan import assign
 from datagen.pipeline.record import Record
@@ -33,6 +33,7 @@ from datagen.pipeline.runner import run
 from datagen.pipeline.shards import ShardReader, file_sha256
 from datagen.pipeline.verify import verify_dataset
 from datagen.seeding import draw_subset
+from datagen.tools.show import show
 from datagen.tools.status import dataset_status
 
 # A whole pipeline on four small meshes of a folder, at toy resolution: a few seconds.
@@ -506,6 +507,11 @@ def test_a_failed_object_is_counted_once_downstream(tmp_path):
         skipped = {k: r for e in record.stage_shards(stage) for k, r in e.get("skipped", {}).items()}
         assert skipped == {"m.c_slab": f"input failed: {reads} item 'm.c_slab' was not produced"}
     assert "analyze    complete   shards 2/2  items ok 3, failed 0, skipped 1" in dataset_status(out)
+    # a preview of it says why there is none
+    reason = record.failed[0]["reason"]
+    with pytest.raises(DatagenError) as err:
+        show(out, tmp_path / "png", keys=["m.c_slab"])
+    assert str(err.value) == f"{out}: 'm.c_slab' failed in objects: {reason}"
 
 
 def test_meshes_in_other_units_fail_naming_scale_and_max_remeshed_faces_is_a_key(tmp_path):
@@ -528,7 +534,11 @@ def test_meshes_in_other_units_fail_naming_scale_and_max_remeshed_faces_is_a_key
         "(the file is probably in other units): set `scale` of the set 'm' in the manifest's "
         "[[objects.sets]] (e.g. scale = 0.001 for a file in millimetres), or its fit_middle_extent"
     )
-    assert failed["m.tiny"].startswith(f"{folder / 'tiny.stl'}: 0.002 x 0.003 x 0.004 m at scale 1, outside")
+    assert failed["m.tiny"] == (
+        f"{folder / 'tiny.stl'}: 0.002 x 0.003 x 0.004 m at scale 1, below the graspable range 5 mm to "
+        "1 m: enlarge it with `scale` of the set 'm' in the manifest's [[objects.sets]] (e.g. scale = 2 "
+        "doubles it), or its fit_middle_extent"
+    )
     assert "max_remeshed_faces=200" in failed["m.cube"]
 
 
