@@ -392,8 +392,8 @@ def add_object(
 
     An exact primitive geom (a `mass` override sets its density: MuJoCo then derives every
     constant from it), or one mesh geom per convex part with the mass properties of the
-    analysis mesh (`mass_properties`). Object geoms have priority 1: their friction, solref,
-    solimp and condim govern their contacts with the hand.
+    analysis mesh (`mass_properties`); either at `PhysicsProfile.simulated_mass`. Object geoms
+    have priority 1: their friction, solref, solimp and condim govern their contacts with the hand.
     """
     body = spec.worldbody.add_body(name=name)
     body.add_freejoint(name=name)
@@ -409,15 +409,18 @@ def add_object(
         size = size_of(prim)
         if min(s for s in size if s) <= 0:
             raise ItemError(f"physics: object {obj.name}: non-positive primitive size {prim}")
-        density = float(obj.mass) / closed_form_volume(prim) if obj.mass else obj.density
-        body.add_geom(name=f"{name}0", type=geom_type, size=size, density=density, **kw)
+        volume = closed_form_volume(prim)
+        mass = profile.simulated_mass(float(obj.mass) if obj.mass else obj.density * volume)
+        body.add_geom(name=f"{name}0", type=geom_type, size=size, density=mass / volume, **kw)
         return np.zeros(3)  # primitives are centred
     parts = obj.parts
     if not parts:
         raise ItemError(f"physics: object {obj.name}: no primitive and no convex parts")
     for k, pts in enumerate(parts):
         _check_part(k, pts, obj.name)
-    mass, com, inertia = mass_properties(obj)
+    own, com, inertia = mass_properties(obj)
+    mass = profile.simulated_mass(own)
+    inertia = inertia * (mass / own)
     body.explicitinertial = True
     body.mass = mass
     body.ipos = [0.0, 0.0, 0.0]

@@ -58,12 +58,21 @@ class PhysicsProfile:
       dmax 0.999: with MuJoCo's default soft contact (0.02 s, 0.95) a 70 N squeeze drives the
       pads ~15 mm into a 1 g cube (penetration scales with the object's inverse mass). ``condim``
       4 with torsional friction μ·``torsion_radius`` (a soft pad's contact patch), ``margin`` 0.
+    - ``min_object_mass`` 1 g: a contact's stiffness in force terms is MuJoCo's unit-mass
+      spring times the object's effective mass, so the 70 N squeeze drove the pads through a
+      5 mm cube of 0.02 g (closed on nothing) and 2.5 mm into an 8 mm one of 0.08 g. A lighter
+      object is simulated at 1 g, its inertia scaled alike: the pads then sink ≤ 0.71 mm, as into
+      the calibrated objects, and its own gravity and inertia are far below what the grip's
+      friction bears either way. Of the built-in objects only the two thinnest cylinders are
+      lighter (0.71, 1.00 g; docs/calibration.md, "Light and thin objects").
     - ``island_discovery`` off: a trial is one island, discovering it is ~10% of a step.
     """
 
     timestep: float = _DEFAULT["timestep"]
     # s, the step while the fingers close (`closing_dt`: never above timestep; 0 = timestep)
     closing_timestep: float = _DEFAULT["closing_timestep"]
+    # kg; a lighter object is simulated at this mass (`simulated_mass`; 0 = its own)
+    min_object_mass: float = _DEFAULT["min_object_mass"]
     integrator: str = _DEFAULT["integrator"]  # euler | rk4 | implicit | implicitfast
     solver: str = _DEFAULT["solver"]  # pgs | cg | newton
     cone: str = _DEFAULT["cone"]  # pyramidal | elliptic
@@ -114,6 +123,10 @@ class PhysicsProfile:
         than `timestep` (a manifest asking for a finer step throughout gets it), else `timestep`."""
         return float(min(self.closing_timestep or self.timestep, self.timestep))
 
+    def simulated_mass(self, mass: float) -> float:
+        """The mass (kg) an object of `mass` is simulated at: at least `min_object_mass`."""
+        return max(float(mass), self.min_object_mass)
+
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> PhysicsProfile:
         names = {f.name for f in fields(cls)}
@@ -130,7 +143,8 @@ def physics_profile(params: dict[str, Any]) -> PhysicsProfile:
     """The profile of a resolved [validate] (or [execute]) table `params`."""
     physics = dict(params["physics"])
     physics["contact_timeconst"] = physics["contact_timeconst"] or None  # 0 in a manifest = 2 · timestep
-    # A resolved manifest lacks the key only when it is a record made before the key existed:
-    # its trials closed at the timestep, and regenerating it must too.
+    # A resolved manifest lacks a key only when it is a record made before the key existed: its
+    # trials closed at the timestep, with the object at its own mass, and regenerating it must too.
     physics.setdefault("closing_timestep", 0.0)
+    physics.setdefault("min_object_mass", 0.0)
     return PhysicsProfile.from_dict(physics)

@@ -373,15 +373,18 @@ def test_closing_runs_at_the_closing_timestep():
     assert PhysicsProfile(timestep=0.001, closing_timestep=0.0015).closing_dt == 0.001
 
 
-def test_a_record_from_before_the_closing_step_closes_at_its_timestep():
+def test_a_record_from_before_the_closing_step_and_the_mass_floor_regenerates_as_it_ran():
     # a dataset's record holds its resolved [validate] table; one written before the key existed
     # lacks it, and regenerating it must repeat its trials as they ran
     physics = section_defaults("validate.physics")
-    old = {k: v for k, v in physics.items() if k != "closing_timestep"}
+    old = {k: v for k, v in physics.items() if k not in ("closing_timestep", "min_object_mass")}
     assert physics_profile({"physics": old}).closing_dt == physics["timestep"]
     assert (
         physics_profile({"physics": physics}).closing_dt == physics["closing_timestep"] < physics["timestep"]
     )
+    # nor were light objects simulated heavier
+    assert physics_profile({"physics": old}).simulated_mass(1e-5) == 1e-5
+    assert physics_profile({"physics": physics}).simulated_mass(1e-5) == physics["min_object_mass"] > 1e-5
 
 
 def test_box_turning_while_closing_is_in_hand_not_at_contacts():
@@ -419,6 +422,43 @@ def test_mass_override_of_a_primitive_is_simulated_with_that_mass():
     # 20 kg: 196 N of weight against 140 N of friction, a failure, not a divergence
     heavy = run_trials(ObjectSpec(primitive=cube, mass=20.0), faces)
     assert not heavy["diverged"][0] and not heavy["success"][0], reason(heavy)
+
+
+def test_light_and_thin_objects_are_held_between_the_pads():
+    # A 5 mm cube of 150 kg/m³ weighs 0.019 g: Coulomb holds it face to face (2 μ F = 140 N
+    # against 0.2 mN of weight). MuJoCo's contact stiffness in force terms is a unit-mass spring
+    # times the object's mass, so at its own mass the 70 N squeeze drives the pads through it.
+    side = 0.005
+    cube = {"type": "box", "size": [side] * 3}
+    corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float) * side / 2
+    faces = grasp([-side / 2, 0.0, 0.0], [side / 2, 0.0, 0.0], [0.0, 0.0, -1.0])
+    own_mass = PhysicsProfile(min_object_mass=0.0)
+    floor = PhysicsProfile().min_object_mass
+    for obj in (ObjectSpec.from_primitive(cube), ObjectSpec.from_parts([corners])):
+        light, floored = build_model(obj, profile=own_mass), build_model(obj)
+        assert light.object_mass == pytest.approx(150 * side**3, rel=1e-6)
+        assert light.object_mass < floor
+        assert floored.object_mass == pytest.approx(floor, rel=1e-9)
+        # the inertia is scaled with the mass: the same shape, the same radii of gyration
+        np.testing.assert_allclose(
+            floored.model.body_inertia[-1] / floor,
+            light.model.body_inertia[-1] / light.object_mass,
+            rtol=1e-6,
+        )
+        through = run_trials(obj, faces, own_mass)
+        assert reason(through) == "closed_empty"
+        held = run_trials(obj, faces)
+        assert held["success"][0], reason(held)
+        assert held["penetration"][0] < 0.0008  # as deep as the pads sink into calibrated objects
+    # a plate 2 mm thick (0.48 g): the pads sink ~0.55 mm into each face, leaving each finger
+    # 0.45 mm from the closing plane; read as fully closed at closed_tol 0.5 mm, held at 0.1
+    plate = ObjectSpec.from_primitive({"type": "box", "size": [0.002, 0.04, 0.04]})
+    across = grasp([-0.001, 0.0, 0.0], [0.001, 0.0, 0.0], [0.0, 0.0, -1.0])
+    assert reason(run_trials(plate, across, protocol=TrialProtocol(closed_tol=0.0005))) == "closed_empty"
+    held = run_trials(plate, across)
+    assert held["success"][0], reason(held)
+    # an object at least as heavy is simulated at its own mass
+    assert build_model(ObjectSpec.from_primitive(BOX)).object_mass == pytest.approx(150 * 0.04 * 0.05 * 0.08)
 
 
 def _cup() -> trimesh.Trimesh:
