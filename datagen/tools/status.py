@@ -11,6 +11,7 @@ from pathlib import Path
 from datagen.pipeline.plan import assign
 from datagen.pipeline.record import Record, one_line
 from datagen.pipeline.registry import get_stage
+from datagen.pipeline.stage import Stage, WorkItem
 from datagen.pipeline.survey import plan_stages
 from datagen.pipeline.verify import check_shard, repair_command
 
@@ -47,6 +48,12 @@ def dataset_status(directory: Path) -> str:
             f"  {stage.name:10s} {state:10s} shards {len(done)}/{len(indices)}  items ok {n_items}, "
             f"failed {n_failed}, skipped {n_skipped}, planned {sum(len(g) for g in groups)}"
         )
+    changed = _changed_inputs(record, stages, fresh)
+    if changed:
+        lines.append(
+            f"  the inputs changed since this record ({changed}): `datagen run MANIFEST --out "
+            f"{record.directory} --update` redoes what depends on them"
+        )
     lines += [f"  {p}" for p in problems]
     if problems:
         lines.append(f"  to redo them: {repair_command(record.directory)}")
@@ -66,3 +73,18 @@ def dataset_status(directory: Path) -> str:
     if failed:
         lines.append("fix what the reasons name and rerun with --retry-failed to redo those shards")
     return "\n".join(lines)
+
+
+def _changed_inputs(record: Record, stages: list[Stage], fresh: dict[str, list[WorkItem]] | None) -> str:
+    """Where the items a stage would plan now (`fresh`, when a stage not yet started made it)
+    differ from those the record planned for a started stage: 'objects 22 now, 21 recorded'."""
+    if fresh is None:
+        return ""
+    parts = []
+    for stage in stages:
+        groups = record.plan.get(stage.name, {}).get("shards")
+        if groups is not None:
+            now = {w.key for w in fresh[stage.name]}
+            if now != {k for g in groups for k in g}:
+                parts.append(f"{stage.name} {len(now)} items now, {sum(map(len, groups))} recorded")
+    return "; ".join(parts)

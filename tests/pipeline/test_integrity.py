@@ -158,6 +158,20 @@ def test_added_mesh_is_refused_then_update_redoes_only_what_can_depend_on_it(tmp
     assert not glb.exists()
 
 
+def test_status_says_when_the_inputs_changed_since_the_record(tmp_path):
+    path = _folder_manifest(tmp_path, stages='["objects", "analyze"]')
+    out = tmp_path / "d"
+    run(load_manifest(path), out, stages=["objects"], progress=False)
+    assert "inputs changed" not in dataset_status(out)
+    trimesh.creation.box((0.02, 0.05, 0.03)).export(tmp_path / "meshes" / "bb_bar.stl")
+    status = dataset_status(out)
+    assert "analyze    incomplete shards 0/3  items ok 0, failed 0, skipped 0, planned 5" in status
+    assert (
+        f"  the inputs changed since this record (objects 5 items now, 4 recorded): `datagen run MANIFEST "
+        f"--out {out} --update` redoes what depends on them"
+    ) in status.splitlines()
+
+
 def test_added_mesh_with_shard_size_1_never_moves_an_object(tmp_path):
     path = _folder_manifest(tmp_path, objects_shard=1)
     out = tmp_path / "d"
