@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import traceback
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -446,8 +447,8 @@ def main(argv: list[str] | None = None) -> int:
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # nor fail again flushing at exit
         return 0
     except Exception as exc:
-        if debug:
-            raise
+        if debug:  # the traceback too; the exit status stays the error's
+            traceback.print_exc()
         print(f"datagen: error: {_message(exc)}", file=sys.stderr)
         return 2
 

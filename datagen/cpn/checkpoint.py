@@ -80,7 +80,8 @@ def load_checkpoint(path: Path, map_location: Any = "cpu") -> dict[str, Any]:
     except FileNotFoundError as exc:
         raise DatagenError(f"{path}: no checkpoint here") from exc
     except Exception as exc:  # torch raises many types for a truncated or foreign file
-        raise DatagenError(f"{path}: not a readable checkpoint ({exc})") from exc
+        first = (str(exc).strip().splitlines() or [""])[0][:160]  # torch's messages run to paragraphs
+        raise DatagenError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {first})") from exc
     if not isinstance(state, dict) or state.get("format") != FORMAT:
         raise DatagenError(f"{path}: not a {FORMAT} file")
     if state["format_version"] != FORMAT_VERSION:

@@ -56,9 +56,12 @@ def start_banner(
     n_parameters = sum(p.numel() for p in session.model.parameters())
     processes = f", {session.procs.world} processes" if session.procs.world > 1 else ""
     every = [f"every {t['checkpoint_minutes']:g} min (checkpoint_minutes)"] if t["checkpoint_minutes"] else []
-    every += [f"every {t['checkpoint_every']} steps"] if t["checkpoint_every"] else []
+    steps = t["checkpoint_every"]
+    every += [f"every {steps} step{'s' if steps > 1 else ''}"] if steps else []
     if finetune:
         start = f"fine-tuning the weights of {last} (step {at.step}) with a fresh optimiser, from epoch 1"
+    elif resumed and at.epoch >= t["epochs"]:
+        start = f"the run is finished at epoch {at.epoch}, step {at.step} ({last})"
     elif resumed:
         done = f"{at.epoch_step} of its {epoch_steps} steps done" if at.epoch_step else "at its start"
         start = f"resuming from epoch {at.epoch + 1}, step {at.step} ({done}; {last})"

@@ -32,13 +32,27 @@ def load_manifest(path: str | Path, *, layout: str = "manifest") -> dict[str, An
 def load_config(path: str | Path, layout: str, version: int) -> dict[str, Any]:
     """Parse the TOML file at `path` and validate it against `schemas/<layout>.v<version>.json`."""
     path = Path(path)
+    what = _KINDS[layout][0]
     try:
         data = tomllib.loads(path.read_text())
     except FileNotFoundError as exc:
-        raise ManifestError(f"{path}: {layout} not found") from exc
+        raise ManifestError(f"{path}: no such file ({what} was expected)") from exc
+    except IsADirectoryError as exc:
+        raise ManifestError(f"{path}: a directory, not {what}") from exc
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ManifestError(f"{path}: not valid TOML ({exc})") from exc
+    for other, (kind, table, command) in _KINDS.items():  # another command's file, told by its table
+        if other != layout and table in data and _KINDS[layout][1] not in data:
+            raise ManifestError(f"{path}: {kind} (its [{table}] table), not {what}: {command} takes it")
     return resolve_layout(data, layout, version, source=str(path), base_dir=path.resolve().parent)
+
+
+# layout: (what it is, the table only it has, the command that reads it)
+_KINDS = {
+    "manifest": ("a dataset manifest", "dataset", "`datagen run`"),
+    "eval-manifest": ("an evaluation manifest", "evaluation", "`datagen evaluate`"),
+    "train": ("a training config", "train", "`datagen train --config`"),
+}
 
 
 def check_manifest(manifest: dict[str, Any], source: str) -> None:

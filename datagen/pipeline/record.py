@@ -111,11 +111,17 @@ class Record:
     def load(cls, directory: Path) -> Record:
         directory = Path(directory)
         path = directory / RECORD_NAME if directory.is_dir() else directory
+        if not directory.exists():
+            raise ManifestError(f"{directory}: no such {'file' if directory.suffix else 'directory'}")
+        if path.suffix == ".toml":
+            raise ManifestError(
+                f"{path}: a manifest, not a dataset: give the directory `datagen run` wrote (its --out)"
+            )
         try:
             data = json.loads(path.read_text())
         except FileNotFoundError as exc:
             raise ManifestError(f"{path}: no dataset record here") from exc
-        except json.JSONDecodeError as exc:
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
             raise ManifestError(f"{path}: record is not valid JSON ({exc})") from exc
         if data.get("format") != RECORD_FORMAT or data.get("format_version") not in _READABLE_VERSIONS:
             raise ManifestError(

@@ -270,7 +270,8 @@ def run(
     survey = survey_run(manifest, out, every, ordered, None, base=base, **options)
     if survey.nothing_to_do():
         n_shards = sum(len(survey.record.stage_shards(s.name)) for s in ordered)
-        print(f"{out}: complete, nothing to do ({n_shards} shards checked by size)", flush=True)
+        how = "sha256" if repair else "size"  # --repair re-verifies every shard's content
+        print(f"{out}: complete, nothing to do ({n_shards} shards checked by {how})", flush=True)
         return survey.record
     created = _make_directory(out)
     try:

@@ -140,6 +140,12 @@ def test_a_kill_inside_the_first_epoch_resumes_from_the_timed_checkpoint(dataset
     assert f"--scorer cpn:{cut / 'best.pt'}" in text
     np.testing.assert_allclose(_steps(cut), _steps(full), rtol=0, atol=1e-6)
     assert [e["train_loss"] for e in _epochs(cut)] == pytest.approx([e["train_loss"] for e in _epochs(full)])
+    # resuming the finished run says so, and trains nothing
+    train(dataset, cut, resume=True, progress=True)
+    text = "".join(capsys.readouterr())
+    assert f"the run is finished at epoch 2, step 4 ({cut / 'last.pt'})" in text
+    assert f"{cut}: all 2 epochs done (raise train.epochs to train on)" in text
+    assert len(_steps(cut)) == 4
 
 
 def test_scorer_reproduces_the_recorded_validation(dataset, tmp_path, capsys):

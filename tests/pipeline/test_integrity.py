@@ -329,6 +329,8 @@ def test_flipped_truncated_and_deleted_shards_are_found_and_one_repair_restores_
     assert {e["path"]: e["sha256"] for e in Record.load(out).shards} == sha
     assert all(file_sha256(out / p) == s for p, s in sha.items())  # byte-identical to the untouched files
     assert verify_dataset(out)[1] == []
+    again = _cli("run", path, "--out", out, "--no-progress", "--repair")
+    assert f"{out}: complete, nothing to do ({len(sha)} shards checked by sha256)" in again.stdout
 
 
 def test_plain_rerun_redoes_a_truncated_shard_found_by_its_size(tmp_path, small_manifest):
@@ -461,6 +463,21 @@ def test_each_system_failure_is_one_line_with_exit_code_2_and_creates_nothing(tm
             f"{tmp_path / 'family.toml'}: 'objects.sets[0].families' = 'spheres' is not one of",
         ),
         (["export", tmp_path, "scene_000001", "--glb", out / "x.glb"], "no dataset record here"),
+        # a path mistyped, or another command's file
+        (["status", tmp_path / "datta"], f"{tmp_path / 'datta'}: no such directory"),
+        (
+            ["train", base, "--out", out],
+            f"{base}: a manifest, not a dataset: give the directory `datagen run` wrote (its --out)",
+        ),
+        (
+            ["evaluate", base, "--out", out],
+            f"{base}: a dataset manifest (its [dataset] table), not an evaluation manifest: "
+            "`datagen run` takes it",
+        ),
+        (
+            ["train", tmp_path, "--out", out, "--config", tmp_path / "trian.toml"],
+            f"{tmp_path / 'trian.toml'}: no such file (a training config was expected)",
+        ),
     ]
     for argv, expected in cases:
         assert main([str(a) for a in argv]) == 2, argv
@@ -502,10 +519,13 @@ def test_unknown_scene_id_in_export_lists_how_to_find_ids(tmp_path, small_manife
     assert not (tmp_path / "x.glb").exists()
 
 
-def test_debug_shows_the_traceback(tmp_path, small_manifest):
+def test_debug_shows_the_traceback_and_keeps_the_exit_status(tmp_path, small_manifest):
     path, _ = small_manifest
+    plain = _cli("run", path, "--out", tmp_path / "d", "--jobs", "0")
     result = _cli("--debug", "run", path, "--out", tmp_path / "d", "--jobs", "0")
-    assert result.returncode == 1 and "Traceback" in result.stderr and "UsageError" in result.stderr
+    assert plain.returncode == result.returncode == 2
+    assert "Traceback" in result.stderr and "UsageError" in result.stderr
+    assert result.stderr.splitlines()[-1] == plain.stderr.strip()  # the same one line, last
     assert not (tmp_path / "d").exists()
 
 
