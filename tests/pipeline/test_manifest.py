@@ -77,7 +77,7 @@ def test_bad_manifests_name_file_and_key(tmp_path, edit, expected):
 def test_not_toml_and_missing_file(tmp_path):
     with pytest.raises(ManifestError, match="not valid TOML"):
         load_manifest(_write(tmp_path, "[dataset\nname="))
-    with pytest.raises(ManifestError, match="manifest not found"):
+    with pytest.raises(ManifestError, match=r"nope\.toml: no such file \(a dataset manifest was expected\)"):
         load_manifest(tmp_path / "nope.toml")
 
 
