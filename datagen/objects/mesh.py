@@ -256,11 +256,12 @@ def _hole_repair(mesh: trimesh.Trimesh) -> Repair:
     boundary, used, label = _boundaries(mesh)
     if len(boundary) == 0:
         return Repair()
+    holes = int(label.max()) + 1
     volume = 0.0
-    for k in range(label.max() + 1):
+    for k in range(holes):
         hull = hull_vertices(mesh.vertices[used[label == k]])
         volume += 0.0 if hull is None else hull_volume(hull)
-    return Repair(int(label.max()) + 1, volume)
+    return Repair(holes, volume)
 
 
 def _largest_opening(mesh: trimesh.Trimesh) -> float:

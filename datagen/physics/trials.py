@@ -334,47 +334,57 @@ def _closing(
     step nA - 1. Returns per trial (end step, state after it), the state None if it diverged.
     """
     with _timestep(tm.model, tm.profile.closing_dt):  # `roll` steps tm.model
-        n_a, dt = len(u_a), tm.model.opt.timestep
-        segment = max(1, int(round(CLOSE_SEGMENT / dt)))
-        grip_at, closed_at = np.full(len(x0), -1), np.full(len(x0), -1)
-        result: list[tuple[int, np.ndarray | None]] = [(n_a - 1, None)] * len(x0)
-        active, current = np.arange(len(x0)), x0.copy()
-        for s0 in range(0, n_a, segment):
-            st = roll(current[active], u_a[s0 : s0 + segment])
-            bad = _bad(tm, st, protocol)
-            closed = (st[..., tm.qpos_adr + 7 : tm.qpos_adr + 9] <= protocol.closed_tol).all(-1)
-            gripped = (_finger_force(tm, st) >= protocol.force_threshold * tm.hand.max_force).all(
-                -1
-            ) & ~closed
-            s1 = s0 + st.shape[1]
-            going = []
-            for j, i in enumerate(active):
-                if closed_at[i] < 0 and closed[j].any():
-                    closed_at[i] = s0 + np.argmax(closed[j])
-                if grip_at[i] < 0 and gripped[j].any():
-                    grip_at[i] = s0 + np.argmax(gripped[j])
-                g, c = grip_at[i], closed_at[i]
-                end = None
-                if g >= 0 and (c < 0 or g < c):
-                    end = min(g + n_settle, n_a - 1)
-                elif c >= 0:
-                    end = c
-                elif s1 >= n_a:
-                    end = n_a - 1
-                first_bad = s0 + np.argmax(bad[j]) if bad[j].any() else None
-                if first_bad is not None and (end is None or first_bad <= end):
-                    result[i] = (first_bad, None)
-                elif end is not None and end < s1:
-                    state = st[j, end - s0]
-                    ok = abs(state[0] - (end + 1) * dt) <= 0.5 * dt  # rollout stops early on a warning
-                    result[i] = (end, state if ok else None)
-                else:
-                    going.append(j)
-                    current[i] = st[j, -1]
-            active = active[going]
-            if not len(active):
-                break
-        return result
+        return _closing_steps(tm, protocol, roll, x0, u_a, n_settle)
+
+
+def _closing_steps(
+    tm: TrialModel,
+    protocol: TrialProtocol,
+    roll: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    x0: np.ndarray,
+    u_a: np.ndarray,
+    n_settle: int,
+) -> list[tuple[int, np.ndarray | None]]:
+    """`_closing` at the model's current timestep."""
+    n_a, dt = len(u_a), tm.model.opt.timestep
+    segment = max(1, int(round(CLOSE_SEGMENT / dt)))
+    grip_at, closed_at = np.full(len(x0), -1), np.full(len(x0), -1)
+    result: list[tuple[int, np.ndarray | None]] = [(n_a - 1, None)] * len(x0)
+    active, current = np.arange(len(x0)), x0.copy()
+    for s0 in range(0, n_a, segment):
+        st = roll(current[active], u_a[s0 : s0 + segment])
+        bad = _bad(tm, st, protocol)
+        closed = (st[..., tm.qpos_adr + 7 : tm.qpos_adr + 9] <= protocol.closed_tol).all(-1)
+        gripped = (_finger_force(tm, st) >= protocol.force_threshold * tm.hand.max_force).all(-1) & ~closed
+        s1 = s0 + st.shape[1]
+        going = []
+        for j, i in enumerate(active):
+            if closed_at[i] < 0 and closed[j].any():
+                closed_at[i] = s0 + np.argmax(closed[j])
+            if grip_at[i] < 0 and gripped[j].any():
+                grip_at[i] = s0 + np.argmax(gripped[j])
+            g, c = grip_at[i], closed_at[i]
+            end = None
+            if g >= 0 and (c < 0 or g < c):
+                end = min(g + n_settle, n_a - 1)
+            elif c >= 0:
+                end = c
+            elif s1 >= n_a:
+                end = n_a - 1
+            first_bad = s0 + np.argmax(bad[j]) if bad[j].any() else None
+            if first_bad is not None and (end is None or first_bad <= end):
+                result[i] = (first_bad, None)
+            elif end is not None and end < s1:
+                state = st[j, end - s0]
+                ok = abs(state[0] - (end + 1) * dt) <= 0.5 * dt  # rollout stops early on a warning
+                result[i] = (end, state if ok else None)
+            else:
+                going.append(j)
+                current[i] = st[j, -1]
+        active = active[going]
+        if not len(active):
+            break
+    return result
 
 
 # Closing takes ~0.3 s of a trial's ~3.8 s of simulated time (at a finer step), but every trial
