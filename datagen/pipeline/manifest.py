@@ -32,7 +32,7 @@ def load_manifest(path: str | Path, *, layout: str = "manifest") -> dict[str, An
 def load_config(path: str | Path, layout: str, version: int) -> dict[str, Any]:
     """Parse the TOML file at `path` and validate it against `schemas/<layout>.v<version>.json`."""
     path = Path(path)
-    what = _KINDS[layout][0]
+    what, own_table, _ = _KINDS[layout]
     try:
         data = tomllib.loads(path.read_text())
     except FileNotFoundError as exc:
@@ -42,7 +42,7 @@ def load_config(path: str | Path, layout: str, version: int) -> dict[str, Any]:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ManifestError(f"{path}: not valid TOML ({exc})") from exc
     for other, (kind, table, command) in _KINDS.items():  # another command's file, told by its table
-        if other != layout and table in data and _KINDS[layout][1] not in data:
+        if other != layout and table in data and own_table not in data:
             raise ManifestError(f"{path}: {kind} (its [{table}] table), not {what}: {command} takes it")
     return resolve_layout(data, layout, version, source=str(path), base_dir=path.resolve().parent)
 

@@ -28,8 +28,8 @@ def read_item(record: Record, stage: str, key: str) -> Item | None:
         return shard[key]
 
 
-def _keys_hint(directory: Path, stage: str) -> str:
-    return f"list them with `datagen ls {directory} {get_stage(stage).directory}`"
+def _ls_command(directory: Path, stage: str) -> str:
+    return f"`datagen ls {directory} {get_stage(stage).directory}`"
 
 
 def _no_item(record: Record, stage: str, key: str, what: str) -> DatagenError:
@@ -38,7 +38,7 @@ def _no_item(record: Record, stage: str, key: str, what: str) -> DatagenError:
     listed = ", ".join(have[:5]) + (", ..." if len(have) > 5 else "") if have else "none"
     return DatagenError(
         f"{record.directory}: no {what} {key!r} in this dataset ({len(have)} {what}s: {listed}); "
-        f"{_keys_hint(record.directory, stage)}"
+        f"list them with {_ls_command(record.directory, stage)}"
     )
 
 
@@ -75,15 +75,14 @@ def show(
     scene_keys = sorted(record.item_locations("scenes"))
     if keys:
         unknown = [k for k in keys if k not in object_keys and k not in scene_keys]
-        failed = {f["key"]: f for f in record.failed if f["key"] in unknown}
+        failed = [f for f in record.failed if f["key"] in unknown]
         if failed:  # a failed item has no preview: say why it failed
-            f = failed[next(k for k in unknown if k in failed)]
+            f = failed[0]
             raise DatagenError(f"{directory}: {f['key']!r} failed in {f['stage']}: {f['reason']}")
         if unknown:
             raise DatagenError(
                 f"{directory}: no object or scene {', '.join(map(repr, unknown))}; list them with "
-                f"`datagen ls {directory} {get_stage('objects').directory}` or "
-                f"`datagen ls {directory} {get_stage('scenes').directory}`"
+                f"{_ls_command(directory, 'objects')} or {_ls_command(directory, 'scenes')}"
             )
         chosen_objects = [k for k in keys if k in object_keys]
         chosen_scenes = [k for k in keys if k in scene_keys]

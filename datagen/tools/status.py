@@ -77,7 +77,7 @@ def dataset_status(directory: Path) -> str:
 
 def _changed_inputs(record: Record, stages: list[Stage], fresh: dict[str, list[WorkItem]] | None) -> str:
     """Where the items a stage would plan now (`fresh`, when a stage not yet started made it)
-    differ from those the record planned for a started stage: 'objects 22 now, 21 recorded'."""
+    differ from those the record planned for a started stage: 'objects 22 items now, 21 recorded'."""
     if fresh is None:
         return ""
     parts = []
