@@ -327,32 +327,20 @@ def _closing(
 ) -> list[tuple[int, np.ndarray | None]]:
     """Run the closing phase of trials from states `x0` [n, nstate] under controls `u_a` [nA, nc].
 
-    Its steps are `PhysicsProfile.closing_dt` long: `tm.model`, which `roll` steps, runs at
-    that step inside (`_timestep`).
+    Its steps are `PhysicsProfile.closing_dt` long: `tm.model` is set to that step while `roll`
+    steps it (`_timestep`).
     A trial's closing ends `n_settle` steps after both fingers first push with the threshold
     force (unless the fingers were fully closed before), at the first fully closed step, or at
     step nA - 1. Returns per trial (end step, state after it), the state None if it diverged.
     """
-    with _timestep(tm.model, tm.profile.closing_dt):  # `roll` steps tm.model
-        return _closing_steps(tm, protocol, roll, x0, u_a, n_settle)
-
-
-def _closing_steps(
-    tm: TrialModel,
-    protocol: TrialProtocol,
-    roll: Callable[[np.ndarray, np.ndarray], np.ndarray],
-    x0: np.ndarray,
-    u_a: np.ndarray,
-    n_settle: int,
-) -> list[tuple[int, np.ndarray | None]]:
-    """`_closing` at the model's current timestep."""
-    n_a, dt = len(u_a), tm.model.opt.timestep
+    n_a, dt = len(u_a), tm.profile.closing_dt
     segment = max(1, int(round(CLOSE_SEGMENT / dt)))
     grip_at, closed_at = np.full(len(x0), -1), np.full(len(x0), -1)
     result: list[tuple[int, np.ndarray | None]] = [(n_a - 1, None)] * len(x0)
     active, current = np.arange(len(x0)), x0.copy()
     for s0 in range(0, n_a, segment):
-        st = roll(current[active], u_a[s0 : s0 + segment])
+        with _timestep(tm.model, dt):  # `roll` steps tm.model
+            st = roll(current[active], u_a[s0 : s0 + segment])
         bad = _bad(tm, st, protocol)
         closed = (st[..., tm.qpos_adr + 7 : tm.qpos_adr + 9] <= protocol.closed_tol).all(-1)
         gripped = (_finger_force(tm, st) >= protocol.force_threshold * tm.hand.max_force).all(-1) & ~closed
