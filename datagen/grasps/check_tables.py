@@ -220,20 +220,24 @@ def _canonical_poses(gripper: Gripper) -> np.ndarray:
 def collider_motion(gripper: Gripper, colliders: tuple[_Collider, ...], widths: np.ndarray) -> _Motion:
     """Each collider's motion from its canonical pose for grasps of widths [N] (m)."""
     w = np.asarray(widths, dtype=np.float64).reshape(-1)
-    poses, sweep = gripper.check_poses(w)
     canonical = _canonical_poses(gripper)
     n, c = len(w), len(colliders)
     y, zlo, zhi = np.zeros((c, n)), np.zeros((c, n)), np.zeros((c, n))
+    entries, opening, depth = gripper.check_entries, gripper.opening(w), gripper.depth(w)
     for i, col in enumerate(colliders):
-        entry = gripper.check_entries[col.entry]
+        entry = entries[col.entry]
         if entry.kind == "closing":
             continue
         part = gripper.parts[entry.part]
-        shift = poses[:, col.entry, :3, 3] - canonical[col.entry, :3, 3]
+        # the part's origin as `Gripper.check_poses` places it (a translation needs no rotation)
+        origin = part.positions(opening)
+        origin[:, 2] -= depth
+        shift = origin - canonical[col.entry, :3, 3]
+        sweep = gripper.advance_range(entry.part, w) if entry.kind == "advance" else np.zeros((n, 2))
         # A slide's shift is computed as o·slide_y, not as a difference of positions: exact.
-        y[i] = gripper.opening(w) * part.slide[1] if part.table_openings is None else shift[:, 1]
-        zlo[i] = shift[:, 2] + sweep[:, col.entry, 0]
-        zhi[i] = shift[:, 2] + sweep[:, col.entry, 1]
+        y[i] = opening * part.slide[1] if part.table_openings is None else shift[:, 1]
+        zlo[i] = shift[:, 2] + sweep[:, 0]
+        zhi[i] = shift[:, 2] + sweep[:, 1]
     return _Motion(y, zlo, zhi)
 
 

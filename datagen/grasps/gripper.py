@@ -23,6 +23,7 @@ has nothing to sweep: its check is the open gripper alone.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 from dataclasses import dataclass, field
 
@@ -75,19 +76,26 @@ class GripperPart:
     def moves(self) -> bool:
         return self.table_openings is not None or bool(np.any(self.slide))
 
+    def positions(self, openings: np.ndarray | float) -> np.ndarray:
+        """Part-frame origins in the hand frame [N,3] at openings [N] (m): the translations of
+        `poses`, without their rotations (which cost far more)."""
+        o = np.atleast_1d(np.asarray(openings, dtype=np.float64))
+        if self.table_openings is None:
+            return self.translation + o[:, None] * self.slide
+        k = self.table_openings
+        clipped = np.clip(o, k[0], k[-1])
+        return np.stack([np.interp(clipped, k, self.table_translations[:, axis]) for axis in range(3)], 1)
+
     def poses(self, openings: np.ndarray | float) -> np.ndarray:
         """Part-frame poses in the hand frame [N,4,4] at openings [N] (m)."""
         o = np.atleast_1d(np.asarray(openings, dtype=np.float64))
         poses = np.tile(np.eye(4), (len(o), 1, 1))
+        poses[:, :3, 3] = self.positions(o)
         if self.table_openings is None:
             poses[:, :3, :3] = self.rotation
-            poses[:, :3, 3] = self.translation + o[:, None] * self.slide
             return poses
         k = self.table_openings
-        clipped = np.clip(o, k[0], k[-1])
-        for axis in range(3):
-            poses[:, axis, 3] = np.interp(clipped, k, self.table_translations[:, axis])
-        poses[:, :3, :3] = Slerp(k, self.table_rotations)(clipped).as_matrix()
+        poses[:, :3, :3] = Slerp(k, self.table_rotations)(np.clip(o, k[0], k[-1])).as_matrix()
         return poses
 
 
@@ -134,9 +142,10 @@ class Gripper:
     def finger_indices(self) -> tuple[int, ...]:
         return tuple(i for i, p in enumerate(self.parts) if p.pad is not None)
 
-    @property
+    @functools.cached_property
     def fixed_depth_hand(self) -> bool:
-        """Whether d(o) is the same at every opening (a straight slide at a fixed depth)."""
+        """Whether d(o) is the same at every opening (a straight slide at a fixed depth); computed
+        once (the check asks per collider)."""
         return self.fixed_depth is not None or bool(np.ptp(self.depth(self.opening_table())) == 0.0)
 
     def opening_table(self) -> np.ndarray:
@@ -246,7 +255,7 @@ class Gripper:
 
     # -- the collision check of a grasp ----------------------------------------------------
 
-    @property
+    @functools.cached_property
     def check_entries(self) -> tuple[CheckEntry, ...]:
         """The colliders the check of a grasp places (see the module docstring), one per part."""
         sweep = not self.fixed_depth_hand
@@ -332,7 +341,7 @@ class Gripper:
         p = self.parts[part]
         w = np.asarray(widths, dtype=np.float64)
         o = self.opening(w)
-        z = lambda s: p.poses(s)[:, 2, 3]  # noqa: E731 - the part's depth at openings s
+        z = lambda s: p.positions(s)[:, 2]  # noqa: E731 - the part's depth at openings s
         z_open = z(o)
         closed = z(w) - z_open
         lo, hi = np.minimum(closed, 0.0), np.maximum(closed, 0.0)
