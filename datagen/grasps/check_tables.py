@@ -339,7 +339,9 @@ def _bin_geometry(
     if not col.moves_z:
         return (n, off, v), (n, off, v), 0.0
     zlo, zhi = motion.zlo[c, rows], motion.zhi[c, rows]
-    slack = float(np.abs(np.diff(np.r_[zlo, zhi])).max(initial=0.0)) + _SLACK
+    # the most either end moves between two neighbouring grid widths (not from one end to the
+    # other: that is the sweep, which `lo`, `hi` and `near`, `far` already span)
+    slack = float(np.abs(np.diff(np.c_[zlo, zhi], axis=0)).max(initial=0.0)) + _SLACK
     lo, hi = zlo.min() - slack, zhi.max() + slack
     push = np.maximum(n[:, 2] * lo, n[:, 2] * hi)
     outer = (n, off + push, np.r_[v + [0.0, 0.0, lo], v + [0.0, 0.0, hi]])

@@ -7,6 +7,7 @@ import pytest
 import trimesh
 
 from datagen.grasps.approach import approach0
+from datagen.grasps.check_tables import _SLACK, _bin_geometry, _width_grid, collider_motion, gripper_tables
 from datagen.grasps.collision import free_mask_fcl
 from datagen.grasps.free_mask import free_mask
 from datagen.grasps.gripper_file import load_gripper
@@ -48,3 +49,33 @@ def test_no_false_free_at_five_openings(name):
         assert (~fast & exact).sum() <= 0.01 * fast.size
     assert total >= 2000
     assert free_total > 50 and collide_total > 1000  # both outcomes occur
+
+
+def test_moving_collider_tables_hold_every_depth_and_no_more():
+    """A translating collider whose depth changes with the width (the 2F-85's palm and fingers)
+    has its tables built per bin of widths over the bin's depth intervals: the outer geometry
+    holds every width's interval (the guarantee), grown by no more than the step between two
+    neighbouring widths, and the inner margin stays that small where the intervals overlap."""
+    gripper = load_gripper("robotiq_2f85")
+    tables = gripper_tables(gripper, 8)
+    grid = _width_grid(gripper)
+    motion = collider_motion(gripper, tables.colliders, grid)
+    moving = [c for c, col in enumerate(tables.colliders) if col.moves_z]
+    assert len(moving) == 3  # the palm and both fingers
+    sweeps = 0.0
+    for c in moving:
+        col = tables.colliders[c]
+        for lo, hi in zip(tables.edges[c][:-1], tables.edges[c][1:], strict=True):
+            rows = np.flatnonzero((grid >= lo) & (grid <= hi))
+            span = slice(rows[0], rows[-1] + 1)
+            zlo, zhi = motion.zlo[c, span], motion.zhi[c, span]
+            step = np.abs(np.diff(np.c_[zlo, zhi], axis=0)).max(initial=0.0)
+            (_, _, outer), _, grow = _bin_geometry(col, motion, c, span)
+            bottom, top = col.vertices[:, 2].min(), col.vertices[:, 2].max()
+            assert outer[:, 2].min() <= bottom + zlo.min() and outer[:, 2].max() >= top + zhi.max()
+            assert outer[:, 2].min() >= bottom + zlo.min() - step - 2 * _SLACK
+            assert outer[:, 2].max() <= top + zhi.max() + step + 2 * _SLACK
+            if zlo.max() <= zhi.min():  # one depth inside every interval of the bin
+                assert grow <= step + 2 * _SLACK
+            sweeps = max(sweeps, float((zhi - zlo).max()))
+    assert sweeps > 0.005  # the fingers advance several mm as they close: the bound above bites
