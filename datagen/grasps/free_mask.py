@@ -22,7 +22,8 @@ Fast free mask (`free_mask`), exact against the object's real mesh, in three ide
 - A traversal that settles approaches early. Per pair, from the coarse nodes down: (0) for a
   collider that moves with the width (a four-bar's fingers, palm and links), a node whose
   cylinder (or sub-triangle) lies beyond the slab of y that H spans is dropped for all
-  approaches at once (a turn about g keeps y); (1) all
+  approaches at once (a turn about g keeps y; tested below a node only where that node was not
+  wholly within the slab); (1) all
   approaches at once, the outer table at the node's voxel ball flags candidates, the inner tables
   (at the ball, and at the probe) prove collisions; an approach no node flags is free; (2) per
   approach still open, a node is cleared when the hull's face plane it most likely violates
@@ -109,7 +110,8 @@ def _expand(first: np.ndarray, node: np.ndarray) -> tuple[np.ndarray, np.ndarray
 
 def _set_bits(words: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(index, bit) of every set bit of uint64 words."""
-    index, out_i, out_k = np.arange(len(words)), [], []
+    index = np.flatnonzero(words)  # a zero word has no lowest bit (it would give bit 64)
+    words, out_i, out_k = words[index], [], []
     while len(words):
         low = words & (~words + np.uint64(1))
         out_i.append(index)
@@ -255,7 +257,7 @@ def _lookup_bins(
 
 class _Frames:
     """A block of pairs: approach-0 axes as float32 columns [9, n] (rows of x0, g, a0), origin
-    [3, n] (e in those axes), the pairs' widths [n] (m), each collider's motion
+    [3, n] (e in those axes), the pairs' widths [n] (m, non-decreasing), each collider's motion
     (`check_tables._Motion`: its shift along g [C, n], depth interval [C, n]) and bin [C, n], and
     cos, sin of the approach angles [A]."""
 
@@ -334,43 +336,91 @@ def _top_points(top: _Level, frames: _Frames) -> np.ndarray:
     return dense.reshape(n, 3, 2, n0) - frames.origin.T[:, :, None, None]
 
 
+def _cylinder_y(level: _Level, frames: _Frames, pair: np.ndarray | slice, node: np.ndarray | slice):
+    """(bottom, top) of the y extent of the nodes' flat cylinders for the pairs (`_Frames.local_y`
+    less the collider's shift; [K] for index arrays, or [pairs, nodes] for slices)."""
+    dense = isinstance(pair, slice)
+    m = frames.axes[3:6, pair]
+    c, u = level.disc_centre[:, node], level.disc_normal[:, node]
+    if dense:
+        m = m[:, :, None]
+        c, u, origin = c[:, None], u[:, None], frames.origin[1, pair, None]
+    else:
+        origin = frames.origin[1, pair]
+    cy = m[0] * c[0] + m[1] * c[1] + m[2] * c[2] - origin
+    uy = m[0] * u[0] + m[1] * u[1] + m[2] * u[2]
+    radius, half = level.disc_size[:, node]
+    if dense:
+        radius, half = radius[None], half[None]
+    # the cylinder's half extent along y: radius·sin + half·|cos| of its normal's angle to y
+    extent = radius * np.sqrt(np.maximum(1.0 - uy * uy, 0.0)) + half * np.abs(uy)
+    return cy - extent, cy + extent
+
+
+def _slab_sides(col: _Collider, bottom: np.ndarray, top: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(beyond, within) bool: the y extents [bottom, top] (relative to the collider) lie beyond the
+    slab of y that the collider spans by more than _SLACK (a turn about y keeps y: beyond it at
+    every approach), or within it (then so does every node below: none of them is beyond). The
+    slab is the y range of the collider's vertices; a sweep along z keeps it."""
+    low, high = col.y_range
+    return (top < low - _SLACK) | (bottom > high + _SLACK), (bottom >= low) & (top <= high)
+
+
 def _first_elements(
-    tables: GripperTables, dense: np.ndarray, frames: _Frames, group: tuple[int, ...], known: np.ndarray
+    tables: GripperTables,
+    top: _Level,
+    dense: np.ndarray,
+    frames: _Frames,
+    group: tuple[int, ...],
+    known: np.ndarray,
 ) -> list[tuple]:
     """Level 0's elements of the colliders `group`, pair-major: per collider (j, pair, node, bits,
-    centre, probe) within reach of its table, bits the approaches not `known` to collide [n] (None:
-    all of them)."""
+    centre, probe, edge) within reach of its table and, for a collider that moves with the width,
+    not beyond its slab (`_slab_sides`); bits the approaches not `known` to collide [n] (None:
+    all); edge [K] whether the nodes below need the slab test (not within it; None: no slab)."""
     reach = np.hypot(dense[:, 0, 0], dense[:, 2, 0])
+    slab = None
     elements = []
     for j in group:
-        lo, hi = tables.colliders[j].widths  # a closing link's bin: only the pairs of its widths
-        mine = (frames.widths >= lo) & (frames.widths < hi)
-        if not mine.any():
+        # a closing link's bin: only the pairs of its widths, a run of the block (width order)
+        first, last = np.searchsorted(frames.widths, tables.colliders[j].widths)
+        if first == last:
             continue
+        rows = slice(first, last)
         per_bin = tables.levels[0][j]
+        bins = frames.bins[j][rows]
         # Only the nodes within the collider's table: outside it no point of theirs is near it.
-        y0 = np.array([t.y0 for t in per_bin])[frames.bins[j]][:, None]
-        ny = np.array([t.outer.shape[0] * t.cell for t in per_bin])[frames.bins[j]][:, None]
-        nr = np.array([t.outer.shape[1] * t.cell for t in per_bin])[frames.bins[j]][:, None]
-        y = dense[:, 1, 0] - frames.shifts[j][:, None]
-        pair, node = np.nonzero((y >= y0) & (y < y0 + ny) & (reach < nr) & mine[:, None])
+        y0 = np.array([t.y0 for t in per_bin])[bins][:, None]
+        ny = np.array([t.outer.shape[0] * t.cell for t in per_bin])[bins][:, None]
+        nr = np.array([t.outer.shape[1] * t.cell for t in per_bin])[bins][:, None]
+        y = dense[rows, 1, 0] - frames.shifts[j][rows, None]
+        near = (y >= y0) & (y < y0 + ny) & (reach[rows] < nr)
+        col = tables.colliders[j]
+        within = None
+        if col.moves_z or col.closing:
+            if slab is None:
+                slab = _cylinder_y(top, frames, slice(None), slice(None))
+            shift = frames.shifts[j][rows, None]
+            beyond, within = _slab_sides(col, slab[0][rows] - shift, slab[1][rows] - shift)
+            near &= ~beyond
+        pair, node = np.nonzero(near)
+        edge = None if within is None else ~within[pair, node]
+        pair += first
         centre = [dense[pair, i, 0, node] for i in range(3)]
         probe = [dense[pair, i, 1, node] for i in range(3)]
         centre[1] -= frames.shifts[j][pair]
         probe[1] -= frames.shifts[j][pair]
         bits = None if not known.any() else ~known[pair]
-        elements.append((j, pair, node, bits, centre, probe))
+        elements.append((j, pair, node, bits, centre, probe, edge))
     return elements
 
 
-def _beyond_slab(
+def _slab_test(
     col: _Collider, level: _Level, frames: _Frames, j: int, pair: np.ndarray, node: np.ndarray
-) -> np.ndarray:
-    """[K] bool: the node (its flat cylinder, or its sub-triangle) lies beyond the slab of y that
-    collider j spans, by more than _SLACK: a plane separating it from the collider at every
-    approach (turning about y keeps y), tested once for all of them. The slab is the y range of
-    the collider's vertices; a sweep along z keeps it."""
-    low, high = col.y_range
+) -> tuple[np.ndarray, np.ndarray]:
+    """(beyond, within) [K] bool (`_slab_sides`) of the nodes (their flat cylinders, or their
+    sub-triangles) and the slab of y that collider j spans: beyond it, a plane separates the node
+    from the collider at every approach, tested once for all of them."""
     if level.pieces is not None:
         y = np.stack(
             [
@@ -378,15 +428,10 @@ def _beyond_slab(
                 for v in range(3)
             ]
         )
-        bottom, top = y.min(0), y.max(0)
-    else:
-        cy = frames.local_y(pair, np.take(level.disc_centre, node, axis=1), j)
-        uy = frames.local_y(pair, np.take(level.disc_normal, node, axis=1))
-        radius, half = np.take(level.disc_size, node, axis=1)
-        # the cylinder's half extent along y: radius·sin + half·|cos| of its normal's angle to y
-        extent = radius * np.sqrt(np.maximum(1.0 - uy * uy, 0.0)) + half * np.abs(uy)
-        bottom, top = cy - extent, cy + extent
-    return (top < low - _SLACK) | (bottom > high + _SLACK)
+        return _slab_sides(col, y.min(0), y.max(0))
+    bottom, top = _cylinder_y(level, frames, pair, node)
+    shift = np.take(frames.shifts[j], pair)
+    return _slab_sides(col, bottom - shift, top - shift)
 
 
 def _table_step(
@@ -394,19 +439,24 @@ def _table_step(
 ) -> tuple[list, np.ndarray, np.ndarray]:
     """Step 1 at one level, all approaches at once: the outer tables at each element's node flag
     candidates, the inner tables (at the node, and for clusters at its probe) prove collisions.
-    Returns per collider (j, pair, node, outer bits), and the flagged and proven bits [n]."""
+    Returns per collider (j, pair, node, outer bits, edge), and the flagged and proven bits [n].
+    A collider that moves with the width drops the nodes beyond its slab first (`_slab_test`,
+    made at level 0 by `_first_elements`, below it only where the node above was not within)."""
     n = frames.axes.shape[1]
     leaf = level.pieces is not None
     sure, flagged = np.zeros(n, dtype=np.uint64), np.zeros(n, dtype=np.uint64)
     found = []
-    for j, pair, node, bits, centre, probe in elements:
+    for j, pair, node, bits, centre, probe, edge in elements:
         col = tables.colliders[j]
-        if col.moves_z or col.closing:
-            near = np.flatnonzero(~_beyond_slab(col, level, frames, j, pair, node))
-            pair, node = pair[near], node[near]
+        if edge is not None and centre is None:
+            test = np.flatnonzero(edge)
+            beyond, within = _slab_test(col, level, frames, j, pair[test], node[test])
+            edge = np.zeros(len(pair), dtype=bool)
+            edge[test] = ~within
+            near = np.ones(len(pair), dtype=bool)
+            near[test[beyond]] = False
+            pair, node, edge = pair[near], node[near], edge[near]
             bits = None if bits is None else bits[near]
-            centre = None if centre is None else [c[near] for c in centre]
-            probe = None if probe is None else [p[near] for p in probe]
         if not len(pair):
             continue
         if centre is None:
@@ -420,7 +470,7 @@ def _table_step(
             inner |= _lookup_bins(tables.levels[-1][j], bins, *probe, a)[1]
         sure |= _or_sorted(pair, inner & outer, n)
         flagged |= _or_sorted(pair, outer, n)
-        found.append((j, pair, node, outer))
+        found.append((j, pair, node, outer, edge))
     return found, flagged, sure
 
 
@@ -473,11 +523,13 @@ def _cluster_step(
     node: np.ndarray,
     bits: np.ndarray,
     sure: np.ndarray,
+    edge: np.ndarray | None,
 ) -> tuple[tuple, np.ndarray]:
     """Step 2 at a cluster level, approach by approach: clear a node whose flat cylinder the face
     plane it most likely violates separates from the collider; of the rest, the probe deepest
     behind its likely plane is tested inside it (a witness, ORed into `sure` [n]). Returns the
-    children to visit (pair, node, bits) and `sure`."""
+    children to visit (an element of `_table_step`: their pair, node, bits and `edge`, the
+    parent's) and `sure`."""
     n = frames.axes.shape[1]
     e, k = _set_bits(bits)
     pe = pair[e]
@@ -517,7 +569,8 @@ def _cluster_step(
     bits = _bit_or(e[rest], k[rest], len(bits)) & ~sure[pair]
     keep = np.flatnonzero(bits)
     parent, child = _expand(level.first, node[keep])
-    return (j, pair[keep][parent], child, bits[keep][parent], None, None), sure
+    edge = None if edge is None else edge[keep][parent]
+    return (j, pair[keep][parent], child, bits[keep][parent], None, None, edge), sure
 
 
 def _collisions(tables: GripperTables, levels: tuple[_Level, ...], frames: _Frames, a: int) -> np.ndarray:
@@ -531,12 +584,12 @@ def _collisions(tables: GripperTables, levels: tuple[_Level, ...], frames: _Fram
     sure = np.zeros(n, dtype=np.uint64)
     dense = _top_points(levels[0], frames)
     for group in tables.groups:
-        elements = _first_elements(tables, dense, frames, group, sure)
+        elements = _first_elements(tables, levels[0], dense, frames, group, sure)
         for depth, level in enumerate(levels):
             found, flagged, proven = _table_step(tables, depth, level, elements, frames, a)
             sure |= proven
             elements = []
-            for j, pair, node, outer in found:
+            for j, pair, node, outer, edge in found:
                 col = tables.colliders[j]
                 # the approaches a collider before it settled are skipped (`sure` only grows)
                 bits = outer & (flagged & ~sure)[pair]
@@ -547,8 +600,9 @@ def _collisions(tables: GripperTables, levels: tuple[_Level, ...], frames: _Fram
                     hit_pair, hit_k = _leaf_step(col, j, level, frames, pair[keep], node[keep], bits[keep])
                     sure |= _bit_or(hit_pair, hit_k, n)
                 else:
+                    below = None if edge is None else edge[keep]
                     element, sure = _cluster_step(
-                        col, j, level, frames, pair[keep], node[keep], bits[keep], sure
+                        col, j, level, frames, pair[keep], node[keep], bits[keep], sure, below
                     )
                     elements.append(element)
     return sure

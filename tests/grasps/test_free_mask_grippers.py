@@ -9,7 +9,7 @@ import trimesh
 from datagen.grasps.approach import approach0
 from datagen.grasps.check_tables import _SLACK, _bin_geometry, _width_grid, collider_motion, gripper_tables
 from datagen.grasps.collision import free_mask_fcl
-from datagen.grasps.free_mask import free_mask
+from datagen.grasps.free_mask import _set_bits, free_mask
 from datagen.grasps.gripper_file import load_gripper
 
 
@@ -79,3 +79,13 @@ def test_moving_collider_tables_hold_every_depth_and_no_more():
                 assert grow <= step + 2 * _SLACK
             sweeps = max(sweeps, float((zhi - zlo).max()))
     assert sweeps > 0.005  # the fingers advance several mm as they close: the bound above bites
+
+
+def test_set_bits_lists_every_set_bit_once():
+    rng = np.random.default_rng(3)
+    bits = rng.random((500, 64)) < 0.1
+    bits[::7] = False  # zero words among them
+    words = np.packbits(bits, axis=1, bitorder="little").view(np.uint64).ravel()
+    index, bit = _set_bits(words)
+    found = sorted(zip(index.tolist(), bit.tolist(), strict=True))
+    assert found == sorted(map(tuple, np.argwhere(bits).tolist()))
