@@ -96,21 +96,33 @@ def _cube_case(gripper: Gripper, num_approaches: int) -> dict:
     }
 
 
-def _throughput(gripper: Gripper, num_approaches: int) -> dict:
-    """Pairs per second of the whole analysis on an ellipsoid of 10,242 vertices (70×50×40 mm)."""
+def _throughput(grippers: dict[str, Gripper], num_approaches: int, rounds: int = 5) -> dict[str, dict]:
+    """Pairs per second of the whole analysis on an ellipsoid of 10,242 vertices (70×50×40 mm),
+    per gripper: the grippers take turns, `rounds` times, so that a shared machine's slow spells
+    fall on all of them; each one's best round, and each round's time over the first gripper's."""
     mesh = trimesh.creation.icosphere(5, 1.0)
     mesh.apply_scale([0.035, 0.025, 0.02])
-    result = analyze_mesh(
-        mesh.vertices, mesh.faces, mesh.vertex_normals, gripper, num_approaches=num_approaches
-    )
-    seconds = _best(
-        lambda: analyze_mesh(
-            mesh.vertices, mesh.faces, mesh.vertex_normals, gripper, num_approaches=num_approaches
-        ),
-        repeat=2,
-    )
-    pairs = result["counts"]["pairs"]
-    return {"vertices": len(mesh.vertices), "pairs": pairs, "time_s": seconds, "pairs_per_s": pairs / seconds}
+    times: dict[str, list[float]] = {name: [] for name in grippers}
+    pairs = {}
+    for _ in range(rounds):
+        for name, gripper in grippers.items():
+            start = time.process_time()
+            result = analyze_mesh(
+                mesh.vertices, mesh.faces, mesh.vertex_normals, gripper, num_approaches=num_approaches
+            )
+            times[name].append(time.process_time() - start)
+            pairs[name] = result["counts"]["pairs"]
+    first = np.array(next(iter(times.values())))
+    return {
+        name: {
+            "vertices": len(mesh.vertices),
+            "pairs": pairs[name],
+            "time_s": min(t),
+            "pairs_per_s": pairs[name] / min(t),
+            "round_ratios": (np.array(t) / first).tolist(),
+        }
+        for name, t in times.items()
+    }
 
 
 def _conservativeness(gripper: Gripper, num_approaches: int, per_shape: int) -> dict:
@@ -164,7 +176,6 @@ def _gripper_benchmark(gripper: Gripper, num_approaches: int, per_shape: int) ->
         / 1e6,
         "colliders": len(tables.colliders),
         "cube": _cube_case(gripper, num_approaches),
-        "ellipsoid": _throughput(gripper, num_approaches),
         "fcl_check": _conservativeness(gripper, num_approaches, per_shape),
     }
 
@@ -173,8 +184,13 @@ GRIPPERS = ("panda", "robotiq_2f85")
 
 
 def run_benchmark(num_approaches: int = 64, per_shape: int = 2000) -> dict:
-    """Each built-in gripper's benchmark (`_gripper_benchmark`), in the same run."""
-    return {name: _gripper_benchmark(load_gripper(name), num_approaches, per_shape) for name in GRIPPERS}
+    """Each built-in gripper's benchmark (`_gripper_benchmark`) and their ellipsoid throughputs
+    (`_throughput`, taking turns), in the same run."""
+    grippers = {name: load_gripper(name) for name in GRIPPERS}
+    results = {name: _gripper_benchmark(g, num_approaches, per_shape) for name, g in grippers.items()}
+    for name, e in _throughput(grippers, num_approaches).items():
+        results[name]["ellipsoid"] = e
+    return results
 
 
 def format_benchmark(results: dict) -> str:
@@ -188,9 +204,11 @@ def format_benchmark(results: dict) -> str:
     for name in others:
         e = results[name]["ellipsoid"]
         ratio = (1 / e["pairs_per_s"]) / (1 / base["pairs_per_s"])
+        rounds = np.array(e["round_ratios"])
         lines.append(
-            f"analysis per pair, ellipsoid: {name} {1e3 / e['pairs_per_s']:.3f} ms, {first} "
-            f"{1e3 / base['pairs_per_s']:.3f} ms: {ratio:.2f}x"
+            f"analysis per pair, ellipsoid (best of {len(rounds)} rounds, taking turns): {name} "
+            f"{1e3 / e['pairs_per_s']:.3f} ms, {first} {1e3 / base['pairs_per_s']:.3f} ms: {ratio:.2f}x "
+            f"(round by round: median {np.median(rounds):.2f}x, {rounds.min():.2f}-{rounds.max():.2f}x)"
         )
     return "\n".join(lines)
 
