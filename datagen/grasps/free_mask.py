@@ -152,6 +152,16 @@ def _swept_offsets(offsets: np.ndarray, nz: np.ndarray, zlo: np.ndarray, zhi: np
     return offsets[None] + np.maximum(nz[None] * zlo[:, None], nz[None] * zhi[:, None])
 
 
+def _lowest(triangles: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """[K,P] min over the corners of triangles [K,3,3] of their products with the plane normals
+    [P,3]: one matrix product per corner (a stacked [K,3,3] @ [3,P] costs ~4x more)."""
+    corners = np.ascontiguousarray(triangles.transpose(1, 0, 2))
+    out = corners[0] @ normals.T
+    for corner in corners[1:]:
+        np.minimum(out, corner @ normals.T, out=out)
+    return out
+
+
 def _separated(
     col: _Collider, triangles: np.ndarray, normals: np.ndarray, zlo: np.ndarray | None, zhi: np.ndarray | None
 ) -> np.ndarray:
@@ -159,7 +169,7 @@ def _separated(
     the collider lies wholly on one side of their plane (unit normals [K,3], zero when
     degenerate). `zlo`, `zhi` [K]: the collider swept along z over that interval (None: not)."""
     offsets = col.offsets if zlo is None else _swept_offsets(col.offsets, col.normals[:, 2], zlo, zhi)
-    beyond = ((triangles @ col.normals.T).min(1) > offsets + _SLACK).any(1)
+    beyond = (_lowest(triangles, col.normals) > offsets + _SLACK).any(1)
     level = (normals * triangles[:, 0]).sum(1)
     support = normals @ col.vertices.T
     low, high = support.min(1), support.max(1)
@@ -185,7 +195,7 @@ def _plane_gap(
         offsets = col.offsets32[None]
         if sweep is not None:
             offsets = _swept_offsets(col.offsets32, col.normals32[:, 2], sweep[0][rows], sweep[1][rows])
-        out[rows] = ((triangles[rows] @ col.normals32.T).min(1) - offsets).max(1)
+        out[rows] = (_lowest(triangles[rows], col.normals32) - offsets).max(1)
     return out
 
 
