@@ -346,7 +346,9 @@ def _top_points(top: _Level, frames: _Frames) -> np.ndarray:
     return dense.reshape(n, 3, 2, n0) - frames.origin.T[:, :, None, None]
 
 
-def _cylinder_y(level: _Level, frames: _Frames, pair: np.ndarray | slice, node: np.ndarray | slice):
+def _cylinder_y(
+    level: _Level, frames: _Frames, pair: np.ndarray | slice, node: np.ndarray | slice
+) -> tuple[np.ndarray, np.ndarray]:
     """(bottom, top) of the y extent of the nodes' flat cylinders for the pairs (`_Frames.local_y`
     less the collider's shift; [K] for index arrays, or [pairs, nodes] for slices)."""
     dense = isinstance(pair, slice)

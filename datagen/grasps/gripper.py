@@ -145,7 +145,7 @@ class Gripper:
     @functools.cached_property
     def fixed_depth_hand(self) -> bool:
         """Whether d(o) is the same at every opening (a straight slide at a fixed depth); computed
-        once (the check asks per collider)."""
+        once per gripper."""
         return self.fixed_depth is not None or bool(np.ptp(self.depth(self.opening_table())) == 0.0)
 
     def opening_table(self) -> np.ndarray:
