@@ -24,6 +24,7 @@ from datagen.grasps.collision import collides_fcl
 from datagen.grasps.free_mask import free_mask, prepare_gripper
 from datagen.grasps.gripper import Gripper
 from datagen.grasps.gripper_file import load_gripper
+from datagen.timing import clocked
 
 
 def _remeshed(mesh: trimesh.Trimesh, edge: float) -> trimesh.Trimesh:
@@ -106,11 +107,15 @@ def _throughput(grippers: dict[str, Gripper], num_approaches: int, rounds: int =
     pairs = {}
     for _ in range(rounds):
         for name, gripper in grippers.items():
-            start = time.process_time()
-            result = analyze_mesh(
-                mesh.vertices, mesh.faces, mesh.vertex_normals, gripper, num_approaches=num_approaches
+            _, cpu, result = clocked(
+                analyze_mesh,
+                mesh.vertices,
+                mesh.faces,
+                mesh.vertex_normals,
+                gripper,
+                num_approaches=num_approaches,
             )
-            times[name].append(time.process_time() - start)
+            times[name].append(cpu)
             pairs[name] = result["counts"]["pairs"]
     first = np.array(next(iter(times.values())))
     return {
