@@ -162,29 +162,48 @@ def with_added_defaults(data: dict[str, Any], name: str = "manifest", version: i
 
 
 def at_unhashed_values(
-    data: dict[str, Any], name: str = "manifest", version: int = 1
+    data: dict[str, Any], name: str = "manifest", version: int = 1, recorded: dict[str, Any] | None = None
 ) -> tuple[dict[str, Any], dict[str, Any]]:
     """The resolved manifest `data` with every key marked ``"unhashed_value"`` that it holds at
     another value set to that value (the manifest of the same dataset built before those keys
-    existed), and {dotted key: that value} of the keys so set."""
+    existed), and {dotted key: that value} of the keys so set. With `recorded` (the manifest of a
+    dataset's record) such a key is set to the value `recorded` holds where it holds one (a
+    dataset built at an earlier default of the key), else to the unhashed value."""
     changed: dict[str, Any] = {}
-    return _at_unhashed(data, load_layout(name, version)["fields"], "", changed), changed
+    fields = load_layout(name, version)["fields"]
+    return _at_unhashed(data, fields, "", changed, recorded if isinstance(recorded, dict) else {}), changed
 
 
-def _at_unhashed(data: dict[str, Any], fields: dict[str, Any], prefix: str, changed: dict[str, Any]) -> dict:
+def _at_unhashed(
+    data: dict[str, Any],
+    fields: dict[str, Any],
+    prefix: str,
+    changed: dict[str, Any],
+    recorded: dict[str, Any],
+) -> dict:
     out = dict(data)
     for key, value in data.items():
         spec = fields.get(key)
         if spec is None:
             continue
-        if "unhashed_value" in spec and value != spec["unhashed_value"]:
-            out[key] = changed[prefix + key] = spec["unhashed_value"]
+        then = recorded.get(key)
+        if "unhashed_value" in spec:
+            target = spec["unhashed_value"] if then is None else then
+            if value != target:
+                out[key] = changed[prefix + key] = target
         elif spec["type"] == "table" and isinstance(value, dict):
-            out[key] = _at_unhashed(value, _table_fields(spec), f"{prefix}{key}.", changed)
+            then = then if isinstance(then, dict) else {}
+            out[key] = _at_unhashed(value, _table_fields(spec), f"{prefix}{key}.", changed, then)
         elif spec["type"] == "array" and isinstance(value, list):
             inner = spec["items"]["fields"]
             where = f"{prefix}{key}[]."
-            out[key] = [_at_unhashed(v, inner, where, changed) if isinstance(v, dict) else v for v in value]
+            then = then if isinstance(then, list) and len(then) == len(value) else [{}] * len(value)
+            out[key] = [
+                _at_unhashed(v, inner, where, changed, t if isinstance(t, dict) else {})
+                if isinstance(v, dict)
+                else v
+                for v, t in zip(value, then, strict=True)
+            ]
     return out
 
 

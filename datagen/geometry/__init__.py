@@ -2,6 +2,7 @@
 
 from datagen.geometry.primitives import (
     closed_form_volume,
+    cylinder_surface,
     primitive_extents,
     primitive_mesh,
     primitive_table,
@@ -30,6 +31,7 @@ __all__ = [
     "WALL_THICKNESS",
     "WALL_TOP_Z",
     "closed_form_volume",
+    "cylinder_surface",
     "inside_tray",
     "primitive_extents",
     "primitive_mesh",

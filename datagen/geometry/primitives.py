@@ -21,6 +21,7 @@ import trimesh
 __all__ = [
     "FAMILIES",
     "closed_form_volume",
+    "cylinder_surface",
     "primitive_extents",
     "primitive_mesh",
     "primitive_table",
@@ -293,3 +294,40 @@ def primitive_mesh(primitive: dict, max_edge: float) -> trimesh.Trimesh:
     if kind == "cylinder":
         return _cylinder_mesh(float(primitive["radius"]), float(primitive["height"]), max_edge)
     raise ValueError(f"unknown primitive type {kind!r}")
+
+
+def cylinder_surface(vertices: np.ndarray) -> trimesh.Trimesh:
+    """The fewest triangles over the same planes as a cylinder primitive's mesh (object frame,
+    axis z, centred: `primitive_mesh`'s, ``vertices`` [V,3] as stored, any dtype): each side
+    section as one quad from cap to cap, each cap as a fan of the rim around its centre.
+
+    Every side section of the mesh is a planar strip (its rings share their angles) and each cap
+    a plane, so the union of its faces is the same surface: a depth image of the two differs by
+    float rounding alone, from a fortieth of the faces of a 3 mm mesh. The rims are the mesh's
+    own vertices (as stored, so rounded alike); 4 n faces for n sections. Raises ValueError when
+    ``vertices`` do not hold two matching rims (not a cylinder primitive's mesh).
+    """
+    v = np.asarray(vertices)
+    radius = np.hypot(v[:, 0], v[:, 1])
+    on_rim = radius >= radius.max() * (1.0 - 1e-5)  # the next ring in is a step (≥ 1/48) inside
+    rims = []
+    for z in (v[:, 2].min(), v[:, 2].max()):
+        ring = v[on_rim & (v[:, 2] == z)]
+        rims.append(ring[np.argsort(np.arctan2(ring[:, 1], ring[:, 0]), kind="stable")])
+    bottom, top = rims
+    if len(bottom) < 3 or len(bottom) != len(top) or not np.array_equal(bottom[:, :2], top[:, :2]):
+        raise ValueError(f"not a cylinder primitive's mesh: rims of {len(bottom)} and {len(top)} vertices")
+    n = len(top)
+    centres = np.zeros((2, 3), v.dtype)
+    centres[:, 2] = bottom[0, 2], top[0, 2]
+    i = np.arange(n)
+    j = (i + 1) % n
+    faces = np.concatenate(
+        [
+            np.stack([i, j, n + j], 1),  # rims counter-clockwise seen from +z: outward
+            np.stack([i, n + j, n + i], 1),
+            np.stack([np.full(n, 2 * n + 1), n + i, n + j], 1),  # top cap, +z
+            np.stack([np.full(n, 2 * n), j, i], 1),  # bottom cap, -z
+        ]
+    )
+    return trimesh.Trimesh(np.concatenate([bottom, top, centres]), faces, process=False)

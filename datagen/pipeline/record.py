@@ -104,14 +104,16 @@ class Record:
         in keys whose default changed content since the record was made, name them with the value
         that continues it as it was built."""
         if self.manifest_hash != manifest_hash(manifest):
-            former, changed = at_unhashed_values(manifest)
             hint = ""
-            if changed and manifest_hash(former) == self.manifest_hash:
-                keys = ", ".join(f"{key} = {json.dumps(value)}" for key, value in changed.items())
-                hint = (
-                    f"; it was built before {', '.join(changed)}: state {keys} in the manifest to "
-                    "continue it as built, or"
-                )
+            for recorded, built in ((None, "before"), (self.manifest, "at another default of")):
+                former, changed = at_unhashed_values(manifest, recorded=recorded)
+                if changed and manifest_hash(former) == self.manifest_hash:
+                    keys = ", ".join(f"{key} = {json.dumps(value)}" for key, value in changed.items())
+                    hint = (
+                        f"; it was built {built} {', '.join(changed)}: state {keys} in the manifest to "
+                        "continue it as built, or"
+                    )
+                    break
             raise ManifestError(
                 f"{self.path}: this directory holds a dataset of another manifest "
                 f"(record {self.manifest_hash[:12]}, given {manifest_hash(manifest)[:12]}){hint or ';'} "

@@ -7,8 +7,10 @@ clutter-removal rounds their views.
 
 `SceneParams.speedups` picks how the same scene model is computed (the [scenes] key `speedups`):
 1 rasterises the depth, renders a box primitive as its 12 triangles, draws the noise by
-Box-Muller and computes each drop's free fall in closed form; 0 is how every scene was built
-before the key, which a record made then reads as and `regenerate` must repeat.
+Box-Muller and computes each drop's free fall in closed form; 2 adds a cylinder primitive
+rendered as one quad per side section and a fan per cap; 0 is how every scene was built
+before the key, which a record made then reads as and `regenerate` must repeat (as it repeats
+1 for a record made at 1).
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ from typing import Any
 import numpy as np
 import trimesh
 
-from datagen.geometry.primitives import primitive_mesh
+from datagen.geometry.primitives import cylinder_surface, primitive_mesh
 from datagen.geometry.tray import tray_mesh
 from datagen.objects.build import stored_surface
 from datagen.objects.decomposition import unpack_parts
@@ -145,16 +147,19 @@ def drop_scene(
 
 def render_surface(obj: dict[str, Any], mesh: trimesh.Trimesh, speedups: int) -> trimesh.Trimesh:
     """The surface the views of `scene_object` `obj` render (object frame): the surface its
-    objects shard stores in fewer faces, else with `speedups` a box primitive's 12 triangles
-    (the same six planes as its analysis mesh's 3 mm grid, so the same depth but for float32
-    rounding: a quarter of a 20-object scene's faces), else its analysis `mesh`."""
+    objects shard stores in fewer faces, else the same planes as a primitive's analysis mesh in
+    fewer triangles, so the same depth but for float rounding: with `speedups` ≥ 1 a box's 12
+    triangles (its 3 mm grid was a quarter of a 20-object scene's faces), with ≥ 2 a cylinder's
+    `cylinder_surface` (its 3 mm mesh was 84 % of what remained); else its analysis `mesh`."""
     if obj.get("surface") is not None:
         return trimesh.Trimesh(*obj["surface"], process=False)
-    primitive = obj.get("primitive")
-    if speedups >= 1 and primitive is not None and primitive["type"] == "box":
-        box = primitive_mesh(primitive, math.inf)
+    kind = (obj.get("primitive") or {}).get("type")
+    if speedups >= 1 and kind == "box":
+        box = primitive_mesh(obj["primitive"], math.inf)
         vertices = box.vertices.astype(np.asarray(obj["vertices"]).dtype)  # rounded as the stored mesh is
         return trimesh.Trimesh(vertices, box.faces, process=False)
+    if speedups >= 2 and kind == "cylinder":
+        return cylinder_surface(obj["vertices"])
     return mesh
 
 

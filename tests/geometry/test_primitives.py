@@ -11,6 +11,7 @@ import pytest
 from datagen.geometry.primitives import (
     FAMILIES,
     closed_form_volume,
+    cylinder_surface,
     primitive_extents,
     primitive_mesh,
     primitive_table,
@@ -149,6 +150,30 @@ def test_cylinder_axis_is_z():
     radial = np.linalg.norm(mesh.vertices[:, :2], axis=1)
     side = np.abs(np.abs(mesh.vertices[:, 2]) - 0.05) > 1e-9
     np.testing.assert_allclose(radial[side], 0.01, atol=1e-12)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_cylinder_surface_is_the_meshs_rims_in_4n_faces(dtype):
+    prim = {"type": "cylinder", "radius": 0.03, "height": 0.1}
+    mesh = primitive_mesh(prim, 0.003)
+    coarse = cylinder_surface(mesh.vertices.astype(dtype))
+    n = len(coarse.vertices) - 2  # two rims of n and the two cap centres
+    assert n % 2 == 0 and len(coarse.faces) == 2 * n and n // 2 >= 48
+    assert coarse.is_watertight and coarse.is_winding_consistent
+    # the same polygon prism as the 3 mm mesh: its volume to float rounding, and the n-gon's in closed form
+    sections = n // 2
+    ngon = 0.5 * sections * math.sin(2 * math.pi / sections) * 0.03**2 * 0.1
+    assert coarse.volume == pytest.approx(mesh.volume, rel=1e-6) == pytest.approx(ngon, rel=1e-6)
+    # every vertex is one of the mesh's own, as stored; the caps' centres too
+    stored = {tuple(v) for v in mesh.vertices.astype(dtype).tolist()}
+    assert all(tuple(v) in stored for v in coarse.vertices.tolist())
+    # outward: every face normal points away from the axis or along ±z at the caps
+    normals, centres = coarse.face_normals, coarse.triangles_center
+    side = np.abs(normals[:, 2]) < 1e-9
+    assert (np.einsum("ij,ij->i", normals[side, :2], centres[side, :2]) > 0).all()
+    assert (np.sign(normals[~side, 2]) == np.sign(centres[~side, 2])).all()
+    with pytest.raises(ValueError, match="not a cylinder"):
+        cylinder_surface(primitive_mesh({"type": "sphere", "radius": 0.02}, 0.003).vertices)
 
 
 def test_bad_primitive():

@@ -109,6 +109,24 @@ def test_keys_added_later_leave_old_manifests_hash_unchanged(tmp_path):
         Record(directory=tmp_path, manifest=old).check_manifest(new)
 
 
+def test_a_dataset_built_at_an_earlier_default_is_named_with_the_value_that_continues_it(tmp_path):
+    """A record made when `scenes.speedups` defaulted to 1 is another manifest than today's
+    (default 2), and the refusal names the value that continues it; stating it continues it."""
+    new = load_manifest(_write(tmp_path, GOOD))
+    old = copy.deepcopy(new)
+    old["scenes"]["speedups"] = 1
+    with pytest.raises(
+        ManifestError, match=r"at another default of scenes\.speedups: state scenes\.speedups = 1"
+    ):
+        Record(directory=tmp_path, manifest=old).check_manifest(new)
+    stated = load_manifest(_write(tmp_path, GOOD + "\n[scenes]\nspeedups = 1\n"))
+    Record(directory=tmp_path, manifest=old).check_manifest(stated)
+    # a record made before the key (it reads as 0) is named as before
+    del old["scenes"]["speedups"]
+    with pytest.raises(ManifestError, match=r"built before scenes\.speedups: state scenes\.speedups = 0"):
+        Record(directory=tmp_path, manifest=old).check_manifest(new)
+
+
 @pytest.mark.parametrize("name", ["quickstart.toml", "cpn-primitives.toml", "small.toml", "medium.toml"])
 def test_shipped_manifests_are_valid(name):
     m = load_manifest(REPO / "manifests" / name)

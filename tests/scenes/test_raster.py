@@ -128,3 +128,28 @@ def test_a_box_renders_the_same_as_its_twelve_triangles():
         render_surface(obj, grid, 1).vertices.tolist()
         == primitive_mesh(prim, math.inf).vertices.astype(np.float32).tolist()
     )
+
+
+def test_a_cylinder_renders_the_same_as_its_side_quads_and_cap_fans():
+    # with speedups 2 a cylinder primitive renders as `cylinder_surface` (4 n faces), not its 3 mm
+    # analysis mesh: the same planes, so the same depth but for float rounding, from every side
+    W, H = 320, 240
+    K = intrinsics(W, H, 42.0)
+    E = camera_poses(np.random.default_rng(4), 4)
+    prim = {"type": "cylinder", "radius": 0.035, "height": 0.09}
+    grid = primitive_mesh(prim, 0.003)
+    obj = {"vertices": grid.vertices.astype(np.float32), "faces": grid.faces, "primitive": prim}
+    analysis = trimesh.Trimesh(obj["vertices"], grid.faces, process=False)
+    coarse = render_surface(obj, analysis, 2)
+    assert len(coarse.faces) * 30 < len(grid.faces)
+    assert render_surface(obj, analysis, 1) is analysis and render_surface(obj, analysis, 0) is analysis
+    views = []
+    for surface in (analysis, coarse):
+        placed = surface.copy().apply_transform(trimesh.transformations.euler_matrix(1.1, 0.3, 0.7))
+        placed.apply_translation((0.01, -0.02, FLOOR_Z + 0.06))
+        views.append(render_depth([tray_mesh(), placed], E, K, W, H))
+    assert ((views[0] > 0) == (views[1] > 0)).all()
+    assert np.abs(views[0] - views[1]).max() < 1e-6
+    # every view sees the cylinder: hundreds of pixels nearer than the tray alone
+    tray = render_depth([tray_mesh()], E, K, W, H)
+    assert ((views[1] < tray - 1e-3).sum(axis=(1, 2)) > 500).all()

@@ -144,11 +144,13 @@ def test_speedups_read_as_before_where_a_resolved_table_lacks_the_key(tmp_path):
 
     (tmp_path / "m.toml").write_text(TINY)
     manifest = load_manifest(tmp_path / "m.toml")
-    assert SceneParams.from_table(manifest["scenes"]).speedups == 1 == manifest["scenes"]["speedups"]
+    assert SceneParams.from_table(manifest["scenes"]).speedups == 2 == manifest["scenes"]["speedups"]
     old = {key: value for key, value in manifest["scenes"].items() if key != "speedups"}
     assert SceneParams.from_table(old).speedups == 0
     assert scene_params({**old, "snapshot": 0}).speedups == 0
     hashes = {
-        speedups: manifest_hash({**manifest, "scenes": {**old, "speedups": speedups}}) for speedups in (0, 1)
+        speedups: manifest_hash({**manifest, "scenes": {**old, "speedups": speedups}})
+        for speedups in (0, 1, 2)
     }
-    assert hashes[0] == manifest_hash({**manifest, "scenes": old}) != hashes[1] == manifest_hash(manifest)
+    assert hashes[0] == manifest_hash({**manifest, "scenes": old}) != hashes[2] == manifest_hash(manifest)
+    assert hashes[1] not in (hashes[0], hashes[2])  # a dataset built at 1 is its own
