@@ -235,12 +235,9 @@ class _Poses(NamedTuple):
 def _body_poses(bodies: list[int], corners: np.ndarray, cid: int) -> _Poses:
     """The bodies' poses, with their bounding boxes' corners (``corners [n,8,3]``, body frames)
     placed in the world: computed once per check, not once per check and window entry."""
-    pos = np.zeros((len(bodies), 3))
-    rot = np.zeros((len(bodies), 3, 3))
-    for i, b in enumerate(bodies):
-        p, q = pb.getBasePositionAndOrientation(b, physicsClientId=cid)
-        pos[i] = p
-        rot[i] = np.reshape(pb.getMatrixFromQuaternion(q), (3, 3))
+    placed = [pb.getBasePositionAndOrientation(b, physicsClientId=cid) for b in bodies]
+    pos = np.array([p for p, _ in placed], np.float64).reshape(-1, 3)
+    rot = np.array([pb.getMatrixFromQuaternion(q) for _, q in placed], np.float64).reshape(-1, 3, 3)
     return _Poses(pos, rot, np.einsum("nij,nkj->nki", rot, corners) + pos[:, None, :])
 
 
@@ -253,14 +250,16 @@ def _window_speeds(history: deque[_Poses], span: float) -> tuple[np.ndarray, np.
     contact jitter (resting thin cylinders show ~0.2 rad/s at sub-milliradian amplitude) but not
     to creep; a point speed rather than the centre's catches slow tipping of long objects.
     """
-    now = history[-1]
-    lin = np.zeros(len(now.centres))
-    ang = np.zeros(len(now.centres))
-    for past in list(history)[:-1]:
-        lin = np.maximum(lin, np.linalg.norm(past.corners - now.corners, axis=2).max(axis=1))
-        # trace(RᵀR') = 1 + 2 cos θ
-        cos = (np.einsum("nij,nij->n", past.rotations, now.rotations) - 1.0) / 2.0
-        ang = np.maximum(ang, np.arccos(np.clip(cos, -1.0, 1.0)))
+    *before, now = history
+    if not before:
+        return np.zeros(len(now.centres)), np.zeros(len(now.centres))
+    # the whole window at once: the same values, elementwise, as one past pose at a time
+    corners = np.stack([past.corners for past in before])  # [h,n,8,3]
+    lin = np.linalg.norm(corners - now.corners, axis=3).max(axis=(0, 2))
+    # trace(RᵀR') = 1 + 2 cos θ
+    rotations = np.stack([past.rotations for past in before])  # [h,n,3,3]
+    cos = (np.einsum("hnij,nij->hn", rotations, now.rotations) - 1.0) / 2.0
+    ang = np.arccos(np.clip(cos, -1.0, 1.0)).max(axis=0)
     return lin / span, ang / span
 
 

@@ -85,7 +85,9 @@ def in_tray_interior(
         block = slice(start, start + 4096)
         for c in range(len(gripper.check_entries)):
             local = gripper.check_vertices(widths[block], c)  # [M,V,3] grasp frame
-            points = np.einsum("mij,mvj->mvi", frames[block, :3, :3], local) + frames[block, None, :3, 3]
+            # a batched matmul, 3x an einsum's speed; its last-bit roundings cannot change a
+            # label: a point this screen calls outside is checked exactly, and inside is 0.1 mm in
+            points = local @ np.swapaxes(frames[block, :3, :3], 1, 2) + frames[block, None, :3, 3]
             z = points[..., 2]
             reach = BASE_HALF + (z - FLOOR_Z) / slope - margin
             ok = (
