@@ -129,24 +129,17 @@ def test_snapshots_hold_exactly_their_frame_counts():
     assert math.isclose(float(tsdf[0][weight[0] == 0].min()), 1.0)
 
 
-def test_a_dropped_box_fuses_at_its_true_faces_and_its_free_mask_is_fcls():
-    """The whole construction as the scenes stage runs it (closed-form fall, rasterised views,
-    Box-Muller noise, fusion) on a box alone: its zero crossings lie within a voxel of its true
-    faces, and the scene free mask of pairs across it is python-fcl's verdict on the same poses."""
-    import open3d as o3d
-
+def _dropped_alone(prim: dict) -> tuple[trimesh.Trimesh, dict, np.ndarray]:
+    """The whole construction as the scenes stage runs it at the default `speedups` (closed-form
+    fall, rasterised views, Box-Muller noise, fusion) on one primitive dropped over the middle
+    (no wall to lean on): (its 3 mm analysis mesh, the scene, its pose)."""
     from datagen.geometry.primitives import closed_form_volume
-    from datagen.grasps.approach import approach0, approach_frames
-    from datagen.grasps.collision import collides_fcl
-    from datagen.grasps.gripper_file import load_gripper
     from datagen.scenes.construct import SceneParams, construct_scene
     from datagen.scenes.drop import SettleParams
-    from datagen.scenes.labels import fixtures_mesh, object_surface, scene_free_mask, scene_mesh, to_world
 
-    prim = {"type": "box", "size": [0.04, 0.06, 0.09]}
     mesh = primitive_mesh(prim, 0.003)
-    box = {
-        "key": "box",
+    obj = {
+        "key": prim["type"],
         "vertices": mesh.vertices.astype(np.float32),
         "faces": mesh.faces.astype(np.int32),
         "surface": None,
@@ -156,34 +149,41 @@ def test_a_dropped_box_fuses_at_its_true_faces_and_its_free_mask_is_fcls():
         "friction": 1.0,
         "center_mass": np.zeros(3),
     }
-    on_floor = SceneParams(settle=SettleParams(drop_xy=0.02))  # dropped over the middle: no wall to lean on
-    scene = construct_scene([box], np.random.default_rng(4), on_floor, {})
-    pose = scene["poses"][0]
+    on_floor = SceneParams(settle=SettleParams(drop_xy=0.02))
+    scene = construct_scene([obj], np.random.default_rng(4), on_floor, {})
+    return mesh, scene, scene["poses"][0]
+
+
+def _crossings_on_surface(mesh: trimesh.Trimesh, scene: dict, pose: np.ndarray) -> float:
+    """The share of the last snapshot's zero crossings near the posed `mesh` that lie within a
+    voxel of its true surface or the tray's (the object may lean on a wall; noise lifts floor
+    patches)."""
+    import open3d as o3d
+
     posed = mesh.copy().apply_transform(pose)
     points = _zero_crossings(scene["tsdf"][-1].astype(np.float32), scene["weight"][-1])
     near = np.all((points > posed.bounds[0] - 0.01) & (points < posed.bounds[1] + 0.01), axis=1)
     assert near.sum() > 300
     rc = o3d.t.geometry.RaycastingScene()
-    for surface in (posed, tray_mesh()):  # the box may lean on a wall; noise lifts floor patches
+    for surface in (posed, tray_mesh()):
         rc.add_triangles(
             o3d.core.Tensor(surface.vertices.astype(np.float32)),
             o3d.core.Tensor(surface.faces.astype(np.uint32)),
         )
     dist = rc.compute_distance(o3d.core.Tensor(points[near].astype(np.float32))).numpy()
-    assert (dist < VOXEL_SIZE).mean() >= 0.98
-    # pairs across the box through its centre, along each axis, and off-centre
+    return float((dist < VOXEL_SIZE).mean())
+
+
+def _free_mask_is_fcls(mesh: trimesh.Trimesh, pose: np.ndarray, p1: np.ndarray, p2: np.ndarray) -> None:
+    """The scene free mask of pairs (object frame) p1, p2 [N,3] across `mesh` at `pose` is
+    python-fcl's verdict on the same poses, over 16 approaches, with both outcomes present."""
+    from datagen.grasps.approach import approach0, approach_frames
+    from datagen.grasps.collision import collides_fcl
+    from datagen.grasps.gripper_file import load_gripper
+    from datagen.scenes.labels import fixtures_mesh, object_surface, scene_free_mask, scene_mesh, to_world
+
     gripper = load_gripper("panda")
-    half = np.asarray(prim["size"]) / 2
-    p1, p2 = [], []
-    for axis in range(3):
-        for offset in (0.0, 0.3, -0.3):
-            centre = np.zeros(3)
-            centre[(axis + 1) % 3] = offset * half[(axis + 1) % 3]
-            a, b = centre.copy(), centre.copy()
-            a[axis], b[axis] = -half[axis], half[axis]
-            p1.append(a)
-            p2.append(b)
-    p1, p2 = to_world(pose, np.array(p1)), to_world(pose, np.array(p2))
+    p1, p2 = to_world(pose, p1), to_world(pose, p2)
     a0 = approach0(p2 - p1)
     num = 16
     free = scene_free_mask(
@@ -201,3 +201,38 @@ def test_a_dropped_box_fuses_at_its_true_faces_and_its_free_mask_is_fcls():
     assert not (free & hit).any()  # 0 false-free
     assert free.any() and hit.any()
     np.testing.assert_array_equal(free, ~hit)
+
+
+def test_a_dropped_box_fuses_at_its_true_faces_and_its_free_mask_is_fcls():
+    """A box alone (rendered as its 12 triangles): its zero crossings lie within a voxel of its
+    true faces, and the scene free mask of pairs across it is python-fcl's verdict."""
+    prim = {"type": "box", "size": [0.04, 0.06, 0.09]}
+    mesh, scene, pose = _dropped_alone(prim)
+    assert _crossings_on_surface(mesh, scene, pose) >= 0.98
+    # pairs across the box through its centre, along each axis, and off-centre
+    half = np.asarray(prim["size"]) / 2
+    p1, p2 = [], []
+    for axis in range(3):
+        for offset in (0.0, 0.3, -0.3):
+            centre = np.zeros(3)
+            centre[(axis + 1) % 3] = offset * half[(axis + 1) % 3]
+            a, b = centre.copy(), centre.copy()
+            a[axis], b[axis] = -half[axis], half[axis]
+            p1.append(a)
+            p2.append(b)
+    _free_mask_is_fcls(mesh, pose, np.array(p1), np.array(p2))
+
+
+def test_a_dropped_cylinder_fuses_at_its_true_surface_and_its_free_mask_is_fcls():
+    """A cylinder alone (rendered as its side quads and cap fans, `cylinder_surface`): its zero
+    crossings lie within a voxel of its true surface, and the scene free mask of pairs across it,
+    diameters at three heights and its axis, is python-fcl's verdict."""
+    r, h = 0.03, 0.08
+    mesh, scene, pose = _dropped_alone({"type": "cylinder", "radius": r, "height": h})
+    assert _crossings_on_surface(mesh, scene, pose) >= 0.98
+    angles = np.linspace(0.0, np.pi, 6, endpoint=False)
+    p1 = [[r * np.cos(t), r * np.sin(t), z] for t in angles for z in (-0.3 * h, 0.0, 0.3 * h)]
+    p1 = np.array(p1 + [[0.0, 0.0, -h / 2]])
+    p2 = p1 * [-1.0, -1.0, 1.0]
+    p2[-1] = [0.0, 0.0, h / 2]
+    _free_mask_is_fcls(mesh, pose, p1, p2)
