@@ -42,6 +42,7 @@ from datagen.errors import (
     storage_error,
     warn,
 )
+from datagen.heap import keep_freed_memory
 from datagen.pipeline.atomic import temporary_path
 from datagen.pipeline.lock import check_unlocked, dataset_lock
 from datagen.pipeline.manifest import canonical_json, manifest_hash
@@ -87,6 +88,8 @@ def shard_path(stage: Stage, index: int) -> str:
 def run_shard(task: ShardTask) -> dict[str, Any]:
     """Worker side: process the items of one shard, write it, return its record entry."""
     from datagen.pipeline.registry import get_stage
+
+    keep_freed_memory()  # NumPy's temporaries reused, not faulted in again item after item
 
     stage = get_stage(task.stage)
     manifest = task.manifest
