@@ -34,10 +34,11 @@ def bench(num_objects: int = 20) -> str:
     """CPU seconds of this process per 20-object, 20-view, 4-snapshot scene on one core, by phase,
     each next to the raw cost of its library in the same run.
 
-    The scene is built twice: the figures are the second build's, whose objects' hierarchies,
-    hulls and tried pairs a worker keeps from earlier scenes (`datagen.memo`); the first build's
-    total and label time are printed beside them, and each phase of a third build of the same
-    scene at ``speedups = 0`` (as scenes were built before that [scenes] key). Raw costs on the
+    The scene is built five times: the figures are the medians of builds 2-4 (each phase's and
+    the total's, with the total's range), whose objects' hierarchies, hulls and tried pairs a
+    worker keeps from earlier scenes (`datagen.memo`); the first build's total and label time are
+    printed beside them, and each phase of a fifth build of the same scene at ``speedups = 0``
+    (as scenes were built before that [scenes] key). Raw costs on the
     same scene: the drop with every fall simulated, Embree's ray casting and PyBullet's
     TinyRenderer of the same views (and the share of pixels the three agree on within 1 mm), the
     noise's random draws alone, Open3D's integrate of the fused frames alone.
@@ -77,20 +78,27 @@ def bench(num_objects: int = 20) -> str:
         drawn = get_stage("scenes").item_reads(work, available, manifest)["validate"]
         runs = []
         with cpu_seconds():
-            for params in (scene, scene, dataclasses.replace(scene, speedups=0)):
+            for params in (scene, scene, scene, scene, dataclasses.replace(scene, speedups=0)):
                 timings: dict[str, float] = {}
                 started = time.process_time()
                 item = build_scene(drawn, inputs, item_rng(1, "scenes", "bench"), params, labelling, timings)
                 runs.append((time.process_time() - started, timings, item))
-        (cold_total, cold, first), (total, timings, item), (before_total, before, _) = runs
-        same = all(np.array_equal(first["datasets"][k], v) for k, v in item["datasets"].items())
+        (cold_total, cold, first), *warm, (before_total, before, _) = runs
+        item = warm[0][2]
+        # the median build of a machine whose speed drifts by ±15 % from one second to the next
+        totals = [run[0] for run in warm]
+        total = float(np.median(totals))
+        timings = {phase: float(np.median([run[1][phase] for run in warm])) for phase in warm[0][1]}
+        same = all(
+            np.array_equal(first["datasets"][k], v) for run in warm for k, v in run[2]["datasets"].items()
+        )
         shard = write_shard(Path(tmp) / "scene.h5", group="scenes", items={"bench": item}, attrs={})
         size_mb = shard.stat().st_size / 1e6
         raw = _raw_costs(item, drawn, inputs, scene)
         inputs.close()
     ds, at = item["datasets"], item["attrs"]
     height, width = ds["depth"].shape[1:]
-    other = total - sum(timings.values())
+    other = float(np.median([run[0] - sum(run[1].values()) for run in warm]))
     raw_text = {
         "settle": f"every fall simulated: {raw['drop']:.2f} s; simulated "
         f"{at['settle_time']:.1f} s of drops here, {raw['drop_time']:.1f} s there",
@@ -108,8 +116,9 @@ def bench(num_objects: int = 20) -> str:
         f"{len(ds['object_ids'])} objects kept of {num_objects}, {len(ds['extrinsics'])} views "
         f"{width}x{height}, {len(ds['tsdf'])} snapshots, {len(ds['label'])} pairs",
         f"  inputs (objects, analyze, validate of 24 primitives) built in {inputs_s:.1f} s",
-        f"  scene total {total:.2f} s (first scene of a worker {cold_total:.2f} s; same content both "
-        f"times: {same}; speedups 0: {before_total:.2f} s)",
+        f"  scene total {total:.2f} s (median of 3 builds, {min(totals):.2f}-{max(totals):.2f} s; first "
+        f"scene of a worker {cold_total:.2f} s; same content every time: {same}; speedups 0: "
+        f"{before_total:.2f} s)",
     ]
     lines += [
         f"  {phase:<7}{seconds:6.2f} s {seconds / total:4.0%}   speedups 0: {before[phase]:5.2f} s   "
