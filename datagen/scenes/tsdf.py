@@ -132,8 +132,11 @@ def fuse_snapshots(
         if n + 1 == frames[s]:
             # Open3D's linear voxel index is i·res² + j·res + k: C order over (x, y, z).
             grid = np.asarray(volume.extract_volume_tsdf()).reshape(res, res, res, 2)[:X, :Y, :Z]
+            # Open3D stores float32 values and extracts them widened: narrowed back exactly, and
+            # rounded to float16 from there as from the float64 (at half the cost)
+            grid = grid.astype(np.float32)
             w = grid[..., 1]
-            tsdf[s] = np.where(w > 0, grid[..., 0], 1.0).astype(np.float16)
+            tsdf[s] = np.where(w > 0, grid[..., 0], np.float32(1.0)).astype(np.float16)
             weight[s] = np.clip(np.rint(w), 0, 255).astype(np.uint8)
             s += 1
     return tsdf, weight
