@@ -80,13 +80,15 @@ def in_tray_interior(
     """
     inside = np.ones(len(frames), dtype=bool)
     slope = np.tan(WALL_ANGLE)
-    widths = np.asarray(widths, dtype=np.float64)
+    # a pair's width recurs at each of its approaches: its colliders are placed once per width.
+    # Last-bit roundings of that or of the matmul below cannot change a label: a point this
+    # screen calls outside is checked exactly, and one it calls inside is 0.1 mm in
+    width, row = np.unique(np.asarray(widths, dtype=np.float64), return_inverse=True)
+    placed = [gripper.check_vertices(width, c) for c in range(len(gripper.check_entries))]  # [U,V,3]
     for start in range(0, len(frames), 4096):
         block = slice(start, start + 4096)
-        for c in range(len(gripper.check_entries)):
-            local = gripper.check_vertices(widths[block], c)  # [M,V,3] grasp frame
-            # a batched matmul, 3x an einsum's speed; its last-bit roundings cannot change a
-            # label: a point this screen calls outside is checked exactly, and inside is 0.1 mm in
+        for vertices in placed:
+            local = vertices[row[block]]  # [M,V,3] grasp frame
             points = local @ np.swapaxes(frames[block, :3, :3], 1, 2) + frames[block, None, :3, 3]
             z = points[..., 2]
             reach = BASE_HALF + (z - FLOOR_Z) / slope - margin

@@ -92,8 +92,9 @@ def bench(num_objects: int = 20) -> str:
         same = all(
             np.array_equal(first["datasets"][k], v) for run in warm for k, v in run[2]["datasets"].items()
         )
+        started = time.process_time()
         shard = write_shard(Path(tmp) / "scene.h5", group="scenes", items={"bench": item}, attrs={})
-        size_mb = shard.stat().st_size / 1e6
+        write_s, size_mb = time.process_time() - started, shard.stat().st_size / 1e6
         raw = _raw_costs(item, drawn, inputs, scene)
         inputs.close()
     ds, at = item["datasets"], item["attrs"]
@@ -129,7 +130,8 @@ def bench(num_objects: int = 20) -> str:
     lines += [
         f"  other  {other:6.2f} s {other / total:4.0%}   speedups 0: {before_other:5.2f} s   "
         "(objects' items, posed meshes, visibility)",
-        f"  scene shard on disk: {size_mb:.2f} MB",
+        f"  scene shard on disk: {size_mb:.2f} MB, written (gzip) in {write_s:.2f} s, which a run adds to a "
+        "scene's CPU",
     ]
     return "\n".join(lines)
 
