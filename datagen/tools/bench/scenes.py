@@ -43,19 +43,13 @@ def bench(num_objects: int = 20) -> str:
     TinyRenderer of the same views (and the share of pixels the three agree on within 1 mm), the
     noise's random draws alone, Open3D's integrate of the fused frames alone.
     """
-    import dataclasses
-
-    import numpy as np
-
     from datagen.pipeline.manifest import load_manifest
     from datagen.pipeline.registry import get_stage
     from datagen.pipeline.runner import run
     from datagen.pipeline.shards import write_shard
     from datagen.pipeline.stage import Inputs, WorkItem
-    from datagen.scenes.build import LabelParams, build_scene
+    from datagen.scenes.build import LabelParams
     from datagen.scenes.construct import SceneParams
-    from datagen.seeding import item_rng
-    from datagen.timing import cpu_seconds
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "m.toml"
@@ -70,28 +64,15 @@ def bench(num_objects: int = 20) -> str:
             locations={d: {k: s["path"] for k, s in record.item_locations(d).items()} for d in deps},
             schemas={d: (get_stage(d).schema, get_stage(d).schema_version) for d in deps},
         )
-        # Twice: a worker's first scene builds each object's free-mask hierarchy (cold); later
-        # scenes reuse it (warm, the steady state of a run: objects recur across scenes).
+        # A worker's first scene builds each object's free-mask hierarchy (cold); later scenes
+        # reuse it (warm, the steady state of a run: objects recur across scenes).
         scene, labelling = SceneParams.from_table(manifest["scenes"]), LabelParams.from_manifest(manifest)
         work = WorkItem("bench", {"num_objects": num_objects})
         available = {d: sorted(inputs.locations[d]) for d in deps}
         drawn = get_stage("scenes").item_reads(work, available, manifest)["validate"]
-        runs = []
-        with cpu_seconds():
-            for params in (scene, scene, scene, scene, dataclasses.replace(scene, speedups=0)):
-                timings: dict[str, float] = {}
-                started = time.process_time()
-                item = build_scene(drawn, inputs, item_rng(1, "scenes", "bench"), params, labelling, timings)
-                runs.append((time.process_time() - started, timings, item))
-        (cold_total, cold, first), *warm, (before_total, before, _) = runs
-        item = warm[0][2]
-        # the median build of a machine whose speed drifts by ±15 % from one second to the next
-        totals = [run[0] for run in warm]
-        total = float(np.median(totals))
-        timings = {phase: float(np.median([run[1][phase] for run in warm])) for phase in warm[0][1]}
-        same = all(
-            np.array_equal(first["datasets"][k], v) for run in warm for k, v in run[2]["datasets"].items()
-        )
+        builds = _scene_builds(drawn, inputs, scene, labelling)
+        item, totals, total, timings = (builds[k] for k in ("item", "totals", "total", "timings"))
+        (cold_total, cold), (before_total, before), other = builds["cold"], builds["before"], builds["other"]
         started = time.process_time()
         shard = write_shard(Path(tmp) / "scene.h5", group="scenes", items={"bench": item}, attrs={})
         write_s, size_mb = time.process_time() - started, shard.stat().st_size / 1e6
@@ -99,7 +80,6 @@ def bench(num_objects: int = 20) -> str:
         inputs.close()
     ds, at = item["datasets"], item["attrs"]
     height, width = ds["depth"].shape[1:]
-    other = float(np.median([run[0] - sum(run[1].values()) for run in warm]))
     raw_text = {
         "settle": f"every fall simulated: {raw['drop']:.2f} s; simulated "
         f"{at['settle_time']:.1f} s of drops here, {raw['drop_time']:.1f} s there",
@@ -118,7 +98,7 @@ def bench(num_objects: int = 20) -> str:
         f"{width}x{height}, {len(ds['tsdf'])} snapshots, {len(ds['label'])} pairs",
         f"  inputs (objects, analyze, validate of 24 primitives) built in {inputs_s:.1f} s",
         f"  scene total {total:.2f} s (median of 3 builds, {min(totals):.2f}-{max(totals):.2f} s; first "
-        f"scene of a worker {cold_total:.2f} s; same content every time: {same}; speedups 0: "
+        f"scene of a worker {cold_total:.2f} s; same content every time: {builds['same']}; speedups 0: "
         f"{before_total:.2f} s)",
     ]
     lines += [
@@ -134,6 +114,43 @@ def bench(num_objects: int = 20) -> str:
         "scene's CPU",
     ]
     return "\n".join(lines)
+
+
+def _scene_builds(drawn: list[str], inputs: Any, scene: Any, labelling: Any) -> dict[str, Any]:
+    """The five builds of the bench scene (objects `drawn` of `inputs`, SceneParams `scene`,
+    LabelParams `labelling`; see `bench`), CPU seconds: the first's (cold) total and phases, the
+    medians of builds 2-4 (``total`` and ``timings`` per phase, ``other``; ``totals`` each), the
+    fifth's at ``speedups = 0``, the second's item, and whether every item was the first's."""
+    import dataclasses
+
+    import numpy as np
+
+    from datagen.scenes.build import build_scene
+    from datagen.seeding import item_rng
+    from datagen.timing import cpu_seconds
+
+    runs = []
+    with cpu_seconds():
+        for params in (scene, scene, scene, scene, dataclasses.replace(scene, speedups=0)):
+            timings: dict[str, float] = {}
+            started = time.process_time()
+            item = build_scene(drawn, inputs, item_rng(1, "scenes", "bench"), params, labelling, timings)
+            runs.append((time.process_time() - started, timings, item))
+    (cold_total, cold, first), *warm, (before_total, before, _) = runs
+    # the median build of a machine whose speed drifts by ±15 % from one second to the next
+    totals = [run[0] for run in warm]
+    return {
+        "cold": (cold_total, cold),
+        "before": (before_total, before),
+        "totals": totals,
+        "total": float(np.median(totals)),
+        "timings": {phase: float(np.median([run[1][phase] for run in warm])) for phase in warm[0][1]},
+        "other": float(np.median([run[0] - sum(run[1].values()) for run in warm])),
+        "item": warm[0][2],
+        "same": all(
+            np.array_equal(first["datasets"][k], v) for *_, b in warm for k, v in b["datasets"].items()
+        ),
+    }
 
 
 def _raw_costs(item: dict, drawn: list[str], inputs: Any, scene: Any) -> dict[str, Any]:
