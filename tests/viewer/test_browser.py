@@ -71,7 +71,8 @@ def page(quickstart):
         assert f"http://localhost:{port}" in line
         yield f"http://127.0.0.1:{port}", out
         process.send_signal(signal.SIGINT)  # Ctrl-C: the server stops and the command exits 0
-        assert process.wait(timeout=30) == 0
+        # within 1 s on an idle 2-core machine; once, in a clean-clone CI run there, not within 30 s
+        assert process.wait(timeout=120) == 0
     finally:
         if process.poll() is None:
             process.kill()
