@@ -400,7 +400,8 @@ def _resample(
     a, b = us - u0, vs - v0
     flat = depth.ravel()
     i00 = v0.astype(np.int32) * W + u0.astype(np.int32)
-    d00, d01, d10, d11 = flat[i00], flat[i00 + 1], flat[i00 + W], flat[i00 + W + 1]
+    # np.take: the same gathers as indexing, at about half its cost on a 1-D array
+    d00, d01, d10, d11 = (np.take(flat, i00 + k) for k in (0, 1, W, W + 1))
     out = (1 - b) * ((1 - a) * d00 + a * d01) + b * ((1 - a) * d10 + a * d11)
     lo = np.minimum(np.minimum(d00, d01), np.minimum(d10, d11))
     hi = np.maximum(np.maximum(d00, d01), np.maximum(d10, d11))
