@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
 from datagen.errors import ItemError, ManifestError
 from datagen.objects.build import ObjectParams, build_object
-from datagen.objects.sources import ImportedSource, ObjectSource, enumerate_set
+from datagen.objects.sources import ImportedSource, ObjectSource, enumerate_set, package_path, source_file
 from datagen.pipeline.shards import Item, file_sha256
 from datagen.pipeline.stage import ItemContext, Stage, WorkItem
 
@@ -18,7 +19,7 @@ def _sources(source: ObjectSource) -> tuple[tuple[str, str], ...]:
     if source.primitive is not None:
         return ()
     files = (source.source, source.grasp_file) if isinstance(source, ImportedSource) else (source.source,)
-    return tuple((path, file_sha256(Path(path))) for path in files)
+    return tuple((path, file_sha256(source_file(path))) for path in files)
 
 
 def plan(manifest: dict[str, Any], upstream: dict[str, list[str]]) -> list[WorkItem]:
@@ -36,6 +37,31 @@ def plan(manifest: dict[str, Any], upstream: dict[str, list[str]]) -> list[WorkI
         for spec in manifest["objects"]["sets"]
         for source in enumerate_set(spec, Path.cwd())
     ]
+
+
+def as_recorded(work: WorkItem, recorded: list[list[str]]) -> WorkItem:
+    """`work` with each source file named as the record names it (`recorded`: its [path, sha256]
+    pairs) where that name is the same file of pybullet_data (`package_path`): a record made by
+    another install, whose pybullet_data lay elsewhere, or by a release that named built-in files
+    by their absolute paths, keeps its items' digests and contents. The sha256 stays this file's,
+    so an edited file still shows as edited."""
+    names = {
+        path: old
+        for path, _ in work.sources
+        for old, _ in recorded
+        if old != path and package_path(path) is not None and package_path(old) == package_path(path)
+    }
+    if not names:
+        return work
+    payload = work.payload
+    renamed = {"source": names.get(payload.source, payload.source)}
+    if isinstance(payload, ImportedSource):
+        renamed["grasp_file"] = names.get(payload.grasp_file, payload.grasp_file)
+    return dataclasses.replace(
+        work,
+        payload=dataclasses.replace(payload, **renamed),
+        sources=tuple((names.get(path, path), sha) for path, sha in work.sources),
+    )
 
 
 def process(work: WorkItem, ctx: ItemContext) -> Item:
@@ -63,4 +89,5 @@ STAGE = Stage(
     inputs=(),
     plan=plan,
     process=process,
+    as_recorded=as_recorded,
 )

@@ -25,6 +25,7 @@ from datagen.grasps.gripper import Gripper, grasp_frame
 from datagen.grasps.gripper_file import load_gripper
 from datagen.interop.acronym import SUPPORTED_GRIPPERS, from_acronym, to_acronym, to_hand_poses, write_acronym
 from datagen.interop.graspgen import write_graspgen
+from datagen.objects.sources import source_file
 from datagen.pipeline.items import iter_items
 from datagen.pipeline.record import Record
 
@@ -34,11 +35,12 @@ FORMATS = ("acronym", "graspgen")
 
 
 def _mesh_file(key: str, obj: dict, out: Path) -> tuple[str, float]:
-    """(mesh path as the file stores it, its scale): the source file, or the stored mesh written
-    below `out` where the source at a uniform scale is not the object."""
+    """(mesh path as the file stores it, its scale): the source file (this install's, for a file
+    of pybullet_data), or the stored mesh written below `out` where the source at a uniform scale
+    is not the object."""
     attrs = obj["attrs"]
     if not attrs["primitive"] and np.all(np.asarray(attrs["axis_scale"]) == 1.0):
-        return str(attrs["source"]), float(attrs["scale"])
+        return str(source_file(str(attrs["source"]))), float(attrs["scale"])
     rel = f"meshes/{key}.obj"
     (out / "meshes").mkdir(parents=True, exist_ok=True)
     trimesh.Trimesh(obj["datasets"]["vertices"], obj["datasets"]["faces"], process=False).export(out / rel)

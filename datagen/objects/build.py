@@ -18,7 +18,7 @@ from datagen.errors import ItemError
 from datagen.geometry.primitives import closed_form_volume, primitive_extents, primitive_mesh, scale_primitive
 from datagen.objects.decomposition import Decomposition, Fidelity, decompose, pack_parts
 from datagen.objects.mesh import Repair, load_mesh, prepare_mesh, sorted_extents
-from datagen.objects.sources import ImportedSource, ObjectSource, check_graspable
+from datagen.objects.sources import ImportedSource, ObjectSource, check_graspable, source_file
 from datagen.pipeline.manifest import canonical_json
 from datagen.pipeline.shards import file_sha256
 from datagen.schemas import section_defaults, table_values
@@ -280,7 +280,7 @@ def build_object(
             family=src.family,
         )
 
-    path = Path(src.source)
+    path = source_file(src.source)
     mesh = load_mesh(path, max_faces=params.max_input_faces)
     if src.axis_scale != (1.0, 1.0, 1.0):
         mesh.vertices = mesh.vertices * np.asarray(src.axis_scale, dtype=np.float64)

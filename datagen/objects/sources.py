@@ -37,7 +37,9 @@ __all__ = [
     "ImportedSource",
     "ObjectSource",
     "enumerate_set",
+    "package_path",
     "pybullet_data_dir",
+    "source_file",
 ]
 
 BUILTIN_SETS = ("primitives", "procedural", "household")
@@ -80,11 +82,47 @@ def pybullet_data_dir() -> Path:
     return Path(pybullet_data.getDataPath())
 
 
+#: How a built-in set names a file of pybullet_data: ``pybullet_data/<path inside it>``, the same in
+#: every install, so the same manifest gives the same items (and digests) wherever it is built.
+PACKAGE_DATA = "pybullet_data"
+
+
+def _package_name(relative: str) -> str:
+    """The source name of the file at `relative` (posix) inside pybullet_data."""
+    return f"{PACKAGE_DATA}/{relative}"
+
+
+def package_path(name: str) -> str | None:
+    """Where inside pybullet_data a source name (`ObjectSource.source`, a record's source path)
+    points (posix), or None for a file elsewhere: the rest of ``pybullet_data/<path>``, or of an
+    absolute path after its last pybullet_data folder (another install's, or one named by a
+    release that named built-in files by their absolute paths)."""
+    path = Path(name)
+    parts = path.parts
+    if parts[:1] == (PACKAGE_DATA,) or (path.is_absolute() and PACKAGE_DATA in parts):
+        return "/".join(parts[len(parts) - parts[::-1].index(PACKAGE_DATA) :])
+    return None
+
+
+def source_file(name: str) -> Path:
+    """The file a source name (`ObjectSource.source`, a record's source path) reads here: an
+    absolute path that exists, itself; a name inside pybullet_data (`package_path`) otherwise, that
+    file of this install's pybullet_data. Its sha256, checked when the item is built, tells whether
+    it is the same content."""
+    path = Path(name)
+    inside = package_path(name)
+    if inside is None or (path.is_absolute() and path.exists()):
+        return path
+    return pybullet_data_dir().resolve() / inside
+
+
 @dataclass(frozen=True)
 class ObjectSource:
     """One object to build. Hashable; ``primitive`` is kept as canonical JSON.
 
-    ``source``: absolute path of the mesh file, or ``"generated:<family>"`` for primitives.
+    ``source``: the mesh file, by its absolute path or, for a file of pybullet_data (the built-in
+    sets), as ``pybullet_data/<path inside it>`` (`source_file` finds it); ``"generated:<family>"``
+    for primitives.
     ``scale``: uniform factor to metres (URDF scale x set scale). ``fit_middle_extent`` (m, 0 =
     off): at build time, scale instead so the middle of the sorted axis-aligned extents equals
     this (after ``axis_scale``). ``max_middle_extent`` (m, 0 = off): at build time, shrink
@@ -179,7 +217,7 @@ def _procedural(name: str, scale: float, fit: float) -> list[ObjectSource]:
             ObjectSource(
                 object_id=f"random_{folder.name}",
                 set=name,
-                source=str(mesh.resolve()),
+                source=_package_name(f"random_urdfs/{folder.name}/{mesh.name}"),
                 scale=(sx if uniform else 1.0) * scale,
                 fit_middle_extent=fit,
                 axis_scale=(1.0, 1.0, 1.0) if uniform else (sx, sy, sz),
@@ -189,7 +227,6 @@ def _procedural(name: str, scale: float, fit: float) -> list[ObjectSource]:
 
 
 def _household(name: str, scale: float, fit: float) -> list[ObjectSource]:
-    root = pybullet_data_dir()
     out = []
     for object_id, rel, urdf_scale, _urdf in sorted(HOUSEHOLD):
         per_axis = isinstance(urdf_scale, tuple)
@@ -197,7 +234,7 @@ def _household(name: str, scale: float, fit: float) -> list[ObjectSource]:
             ObjectSource(
                 object_id=object_id,
                 set=name,
-                source=str((root / rel).resolve()),
+                source=_package_name(rel),
                 scale=(1.0 if per_axis else float(urdf_scale)) * scale,
                 fit_middle_extent=fit,
                 axis_scale=tuple(float(x) for x in urdf_scale) if per_axis else (1.0, 1.0, 1.0),

@@ -108,6 +108,8 @@ class Stage:
     check(manifest) -> problems ("key: what is wrong") found before anything runs;
     shard_attrs(manifest) -> extra root attributes (thresholds, gripper name, ...);
     record_extra(manifest, items) -> entries the record keeps for the stage (e.g. the splits);
+    as_recorded(item, recorded) -> the planned item with its source files named as the record
+    names them (`recorded`: its [path, sha256] pairs), where those names are the same files;
     compression: of its big arrays, 'gzip' (small files), 'lzf' or 'none' (fast reads, for
     training data), or a function of the manifest giving one of them.
     """
@@ -124,6 +126,7 @@ class Stage:
     keyed_inputs: bool = True
     compression: str | Callable[[dict[str, Any]], str] = "gzip"
     record_extra: Callable[[dict[str, Any], list[WorkItem]], dict[str, Any]] | None = None
+    as_recorded: Callable[[WorkItem, list[list[str]]], WorkItem] | None = None
     reads: Callable[[WorkItem, dict[str, list[str]], dict[str, Any]], dict[str, list[str]]] | None = None
     check: Callable[[dict[str, Any]], list[str]] | None = None
 

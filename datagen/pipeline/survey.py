@@ -45,6 +45,23 @@ def plan_stages(manifest: dict[str, Any], stages: list[Stage]) -> dict[str, list
     return {s.name: planned[s.name] for s in stages}
 
 
+def as_recorded(
+    planned: dict[str, list[WorkItem]], recorded: dict[str, Any], stages: list[Stage]
+) -> dict[str, list[WorkItem]]:
+    """`planned` (stage name → items) with each item's source files named as the record's plan
+    (`recorded`: {stage: {"sources": {key: [[path, sha256], ...]}}}) names them, where the stage
+    finds those names the same files (`Stage.as_recorded`): a record keeps its digests in another
+    install."""
+    out = dict(planned)
+    for stage in stages:
+        sources = recorded.get(stage.name, {}).get("sources", {})
+        if stage.as_recorded is not None and sources and stage.name in planned:
+            out[stage.name] = [
+                stage.as_recorded(w, sources[w.key]) if w.key in sources else w for w in planned[stage.name]
+            ]
+    return out
+
+
 def plan_changes(
     stage: Stage, items: dict[str, WorkItem], recorded: dict[str, Any], fixed: set[str] = frozenset()
 ) -> list[str]:
@@ -113,6 +130,7 @@ def survey_run(
 ) -> Survey:
     planned = planned or plan_stages(manifest, every)
     record, on_disk, delete = _open_record(manifest, out, every, planned, base=base, rebuild=rebuild)
+    planned = as_recorded(planned, record.plan, every)
     last = max(every.index(s) for s in ordered)
     relevant = every[: last + 1]  # the wanted stages and every stage they read, directly or not
     wanted = {s.name for s in ordered}

@@ -12,7 +12,7 @@ from pathlib import Path
 from datagen.pipeline.plan import assign
 from datagen.pipeline.record import Record, one_line
 from datagen.pipeline.registry import get_stage
-from datagen.pipeline.survey import plan_changes, plan_stages
+from datagen.pipeline.survey import as_recorded, plan_changes, plan_stages
 from datagen.pipeline.verify import check_shard, repair_command
 
 MAX_LISTED = 20  # failed or skipped items listed by name; `datagen ls` lists every one
@@ -25,7 +25,8 @@ def dataset_status(directory: Path) -> str:
     stages = [get_stage(s) for s in record.manifest["dataset"]["stages"]]
     lines = [f"dataset {record.manifest['dataset']['name']} at {record.directory}"]
     problems = []
-    fresh = plan_stages(record.manifest, stages)  # what a run would plan now
+    # what a run would plan now
+    fresh = as_recorded(plan_stages(record.manifest, stages), record.plan, stages)
     for stage in stages:
         groups = record.plan.get(stage.name, {}).get("shards")
         if groups is None:  # a stage not started yet (or a format-1 record): its plan as it would be now

@@ -23,7 +23,14 @@ from datagen.objects.decomposition import (
     vhacd_parts,
 )
 from datagen.objects.mesh import load_mesh, prepare_mesh
-from datagen.objects.sources import HOUSEHOLD, ObjectSource, enumerate_set, pybullet_data_dir
+from datagen.objects.sources import (
+    HOUSEHOLD,
+    ObjectSource,
+    enumerate_set,
+    package_path,
+    pybullet_data_dir,
+    source_file,
+)
 from datagen.pipeline.plan import own_digest
 from datagen.pipeline.stage import WorkItem
 
@@ -484,7 +491,8 @@ def test_procedural_set():
     assert len(sources) == 1000
     assert sources[0].object_id == "random_000" and sources[-1].object_id == "random_999"
     assert sources[0].scale == pytest.approx(0.015)  # from 000.urdf
-    assert all(Path(s.source).is_file() for s in sources[:3])
+    assert sources[0].source == "pybullet_data/random_urdfs/000/000.obj"
+    assert all(source_file(s.source).is_file() for s in sources[:3])
     limited = enumerate_set({"name": "proc", "builtin": "procedural", "limit": 5, "scale": 2.0}, Path("."))
     assert [s.object_id for s in limited] == [
         "random_000",
@@ -494,6 +502,24 @@ def test_procedural_set():
         "random_999",
     ]
     assert limited[0].scale == pytest.approx(0.03)
+
+
+def test_built_in_files_are_named_inside_their_package_and_found_in_any_install(tmp_path):
+    # the name is the same in every install, so the same manifest gives the same items anywhere
+    household = enumerate_set({"name": "h", "builtin": "household"}, tmp_path)
+    [duck] = [s for s in household if s.object_id == "duck"]
+    here = pybullet_data_dir().resolve() / "duck.obj"
+    assert duck.source == "pybullet_data/duck.obj" and source_file(duck.source) == here
+    # an absolute path of another install's pybullet_data (as earlier releases named them), gone
+    # from this machine: this install's file; while it exists, that file
+    elsewhere = tmp_path / "venv" / "site-packages" / "pybullet_data" / "duck.obj"
+    assert package_path(str(elsewhere)) == "duck.obj" and source_file(str(elsewhere)) == here
+    elsewhere.parent.mkdir(parents=True)
+    elsewhere.write_bytes(here.read_bytes())
+    assert source_file(str(elsewhere)) == elsewhere
+    # a file of the user's own stays where it is, present or not
+    mine = tmp_path / "meshes" / "duck.obj"
+    assert package_path(str(mine)) is None and source_file(str(mine)) == mine
 
 
 def test_object_sources_are_hashable_and_deterministic(tmp_path):

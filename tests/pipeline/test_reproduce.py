@@ -167,3 +167,48 @@ def test_an_item_whose_inputs_differed_is_listed_downstream_and_not_judged(base,
     # without the tolerance it is a difference like any other
     strict = _regenerate(base, tmp_path / "s")
     assert strict.returncode == 1 and f"  mine: 1 of 2 items differ: {key}" in strict.stderr
+
+
+@pytest.mark.parametrize("naming", ["package", "absolute"])
+def test_a_record_made_by_another_install_regenerates_exactly(tmp_path, monkeypatch, naming):
+    # a built-in mesh is named inside its package ("package"), or, as releases before did, by its
+    # absolute path in the install that built it ("absolute"); built by another install whose
+    # pybullet_data is then gone, the record regenerates here with the same content, and a run
+    # and `datagen status` find nothing changed
+    import pybullet_data
+
+    import datagen.objects.sources as sources
+    from datagen.pipeline.manifest import load_manifest
+    from datagen.pipeline.runner import run
+
+    other = tmp_path / "elsewhere" / "site-packages" / "pybullet_data"
+    here = Path(pybullet_data.getDataPath()) / "random_urdfs" / "000"
+    shutil.copytree(here, other / "random_urdfs" / "000")
+    path = tmp_path / "m.toml"
+    path.write_text(
+        '[dataset]\nname = "moved"\nseed = 3\nstages = ["objects"]\n\n'
+        '[[objects.sets]]\nname = "proc"\nbuiltin = "procedural"\nlimit = 1\n'
+    )
+    with monkeypatch.context() as m:
+        m.setattr(sources, "pybullet_data_dir", lambda: other)
+        if naming == "absolute":
+            m.setattr(sources, "_package_name", lambda relative: str(other / relative))
+        run(load_manifest(path), tmp_path / "d", progress=False)
+    shutil.rmtree(tmp_path / "elsewhere")
+    [[name, sha]] = Record.load(tmp_path / "d").plan["objects"]["sources"]["proc.random_000"]
+    expected = "pybullet_data/random_urdfs/000/000.obj"
+    assert name == (expected if naming == "package" else str(other / "random_urdfs" / "000" / "000.obj"))
+    assert sha == file_sha256(here / "000.obj")
+    result = _regenerate(tmp_path / "d", tmp_path / "r")
+    assert result.returncode == 0 and "exactly (1 items of objects" in result.stdout, result.stderr
+    status = subprocess.run([*DATAGEN, "status", str(tmp_path / "d")], capture_output=True, text=True)
+    assert status.returncode == 0 and "changed" not in status.stdout, status.stdout
+    assert (
+        "nothing to do"
+        in subprocess.run(
+            [*DATAGEN, "run", str(path), "--out", str(tmp_path / "d"), "--no-progress"],
+            capture_output=True,
+            text=True,
+            cwd=tmp_path,
+        ).stdout
+    )
