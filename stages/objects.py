@@ -64,6 +64,16 @@ def as_recorded(work: WorkItem, recorded: list[list[str]]) -> WorkItem:
     )
 
 
+def item_sources(attrs: dict[str, Any]) -> list[list[str]]:
+    """The [path, sha256] pairs of the files an objects item was built from, by its attributes
+    (none for a primitive)."""
+    pairs = [
+        (attrs["source"], attrs["source_sha256"]),
+        (attrs.get("imported_source"), attrs.get("imported_sha256")),
+    ]
+    return [[str(path), str(sha)] for path, sha in pairs if path and not str(path).startswith("generated:")]
+
+
 def process(work: WorkItem, ctx: ItemContext) -> Item:
     item = build_object(work.payload, params=ObjectParams.from_table(ctx.params))
     attrs = item["attrs"]
@@ -90,4 +100,5 @@ STAGE = Stage(
     plan=plan,
     process=process,
     as_recorded=as_recorded,
+    item_sources=item_sources,
 )

@@ -110,6 +110,8 @@ class Stage:
     record_extra(manifest, items) -> entries the record keeps for the stage (e.g. the splits);
     as_recorded(item, recorded) -> the planned item with its source files named as the record
     names them (`recorded`: its [path, sha256] pairs), where those names are the same files;
+    item_sources(attrs) -> the [path, sha256] pairs an item's shard attributes name (what
+    `--rebuild-record` records for an adopted item, for `as_recorded`);
     compression: of its big arrays, 'gzip' (small files), 'lzf' or 'none' (fast reads, for
     training data), or a function of the manifest giving one of them.
     """
@@ -127,6 +129,7 @@ class Stage:
     compression: str | Callable[[dict[str, Any]], str] = "gzip"
     record_extra: Callable[[dict[str, Any], list[WorkItem]], dict[str, Any]] | None = None
     as_recorded: Callable[[WorkItem, list[list[str]]], WorkItem] | None = None
+    item_sources: Callable[[dict[str, Any]], list[list[str]]] | None = None
     reads: Callable[[WorkItem, dict[str, list[str]], dict[str, Any]], dict[str, list[str]]] | None = None
     check: Callable[[dict[str, Any]], list[str]] | None = None
 

@@ -23,7 +23,7 @@ from datagen.errors import (
 from datagen.pipeline.manifest import manifest_hash
 from datagen.pipeline.plan import assign, input_digest, own_digest, read_digest, shard_digest, source_changes
 from datagen.pipeline.record import RECORD_NAME, RECORD_VERSION, Record
-from datagen.pipeline.shards import content_hashes, file_sha256, remove_temporaries
+from datagen.pipeline.shards import ShardReader, content_hashes, file_sha256, remove_temporaries
 from datagen.pipeline.stage import Stage, WorkItem
 from datagen.pipeline.verify import check_shard
 from datagen.schemas import validate_shard
@@ -330,6 +330,7 @@ def _adopt(record: Record, every: list[Stage], planned: dict[str, list[WorkItem]
         keys = [w.key for w in planned[stage.name]]
         fresh = assign(keys, None, stage.params(manifest)["shard_size"])
         adopted: dict[int, list[str]] = {}
+        named: dict[str, list[list[str]]] = {}  # the source files the adopted items name
         pattern = re.compile(rf"{re.escape(stage.name)}-(\d+)\.h5")
         for path in sorted((record.directory / stage.directory).glob(f"{stage.name}-*.h5")):
             match = pattern.fullmatch(path.name)
@@ -352,6 +353,10 @@ def _adopt(record: Record, every: list[Stage], planned: dict[str, list[WorkItem]
             if problems:
                 refused[path] = problems[0].split(": ", 1)[-1]
                 continue
+            if stage.item_sources is not None:
+                with ShardReader(path, stage.schema, stage.schema_version) as shard:
+                    held = shard.keys()  # its items' attributes only, not their arrays
+                    named.update({key: stage.item_sources(shard.item_attrs(key)) for key in held})
             index = int(match.group(1))
             inputs = json.loads(attrs["item_inputs"])
             skipped = json.loads(attrs["skipped_items"])
@@ -383,8 +388,12 @@ def _adopt(record: Record, every: list[Stage], planned: dict[str, list[WorkItem]
         fresh += [[]] * (max(adopted) + 1 - len(fresh))
         groups = [adopted.get(i, [k for k in g if k not in claimed]) for i, g in enumerate(fresh)]
         record.plan[stage.name] = {"shards": groups}
-        sources = {w.key: [list(s) for s in w.sources] for w in planned[stage.name] if w.sources}
-        if sources:  # today's files: an item made from other ones shows by its input digest
+        # today's files: an item made from other ones shows by its input digest; an adopted
+        # item's own names, where it names its files otherwise (`Stage.as_recorded` takes them)
+        sources = {
+            w.key: named.get(w.key, [list(s) for s in w.sources]) for w in planned[stage.name] if w.sources
+        }
+        if sources:
             record.plan[stage.name]["sources"] = sources
     return refused
 

@@ -203,12 +203,12 @@ def test_a_record_made_by_another_install_regenerates_exactly(tmp_path, monkeypa
     assert result.returncode == 0 and "exactly (1 items of objects" in result.stdout, result.stderr
     status = subprocess.run([*DATAGEN, "status", str(tmp_path / "d")], capture_output=True, text=True)
     assert status.returncode == 0 and "changed" not in status.stdout, status.stdout
-    assert (
-        "nothing to do"
-        in subprocess.run(
-            [*DATAGEN, "run", str(path), "--out", str(tmp_path / "d"), "--no-progress"],
-            capture_output=True,
-            text=True,
-            cwd=tmp_path,
-        ).stdout
-    )
+    command = [*DATAGEN, "run", str(path), "--out", str(tmp_path / "d"), "--no-progress"]
+    assert "nothing to do" in subprocess.run(command, capture_output=True, text=True).stdout
+    # the record lost: its shards are adopted as they are, the record naming what they name
+    shard = tmp_path / "d" / "objects" / "objects-00000.h5"
+    stamp = shard.stat().st_mtime_ns
+    (tmp_path / "d" / "dataset.json").unlink()
+    rebuilt = subprocess.run([*command, "--rebuild-record"], capture_output=True, text=True)
+    assert rebuilt.returncode == 0 and shard.stat().st_mtime_ns == stamp, rebuilt.stderr
+    assert Record.load(tmp_path / "d").plan["objects"]["sources"]["proc.random_000"] == [[name, sha]]
