@@ -77,10 +77,7 @@ def item_sources(attrs: dict[str, Any]) -> list[list[str]]:
 def process(work: WorkItem, ctx: ItemContext) -> Item:
     item = build_object(work.payload, params=ObjectParams.from_table(ctx.params))
     attrs = item["attrs"]
-    read = {
-        attrs["source"]: attrs["source_sha256"],
-        attrs.get("imported_source"): attrs.get("imported_sha256"),
-    }
+    read = dict(item_sources(attrs))
     for path, sha in work.sources:
         if read[path] != sha:
             raise ItemError(
