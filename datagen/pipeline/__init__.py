@@ -1,7 +1,9 @@
 """The engine under every stage: manifest, stage registry, plan, runner, survey, record, shards,
-item readers, atomic writes, lock, progress, splits, summary and verification (docs/design.md §4-§5)."""
+item readers, atomic writes, lock, progress, splits, summary, verification and the worker
+process's heap (docs/design.md §4-§5)."""
 
 from datagen.pipeline.atomic import temporary_path, write_atomic, write_text_atomic
+from datagen.pipeline.heap import keep_freed_memory
 from datagen.pipeline.items import iter_attrs, iter_items, read_item
 from datagen.pipeline.lock import check_unlocked, dataset_lock
 from datagen.pipeline.manifest import (
@@ -66,6 +68,7 @@ __all__ = [
     "input_digest",
     "iter_attrs",
     "iter_items",
+    "keep_freed_memory",
     "load_config",
     "load_manifest",
     "manifest_hash",

@@ -42,8 +42,8 @@ from datagen.errors import (
     storage_error,
     warn,
 )
-from datagen.heap import keep_freed_memory
 from datagen.pipeline.atomic import temporary_path
+from datagen.pipeline.heap import keep_freed_memory
 from datagen.pipeline.lock import check_unlocked, dataset_lock
 from datagen.pipeline.manifest import canonical_json, manifest_hash
 from datagen.pipeline.plan import shard_digest

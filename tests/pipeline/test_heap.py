@@ -1,4 +1,4 @@
-"""`datagen.heap`: a process that keeps freed memory faults its blocks in once, not once per use."""
+"""`datagen.pipeline.heap`: a process that keeps freed memory faults its blocks in once, not once per use."""
 
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ import pytest
 _PROBE = """
 import json, resource
 import numpy as np
-from datagen.heap import keep_freed_memory
+from datagen.pipeline.heap import keep_freed_memory
 kept = keep_freed_memory()
 faults = []
 for _ in range(20):

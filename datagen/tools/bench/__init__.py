@@ -3,15 +3,15 @@
 One module per benchmark (`objects`, `analyze`, `validate`, `scenes`, `loader`, `detect`, `train`,
 `gsr`), each with a `bench()` that returns its table; `run_bench` sets up the process (one BLAS
 and OpenMP thread, pinned to one CPU; `train` sets its threads per measurement on the CPUs given
-instead; malloc keeping freed memory, as a run's shards do: `datagen.heap`) before it imports the
-benchmark, so importing this package changes nothing.
+instead; malloc keeping freed memory, as a run's shards do: `datagen.pipeline.heap`) before it
+imports the benchmark, so importing this package changes nothing.
 """
 
 from __future__ import annotations
 
 from importlib import import_module
 
-from datagen.heap import keep_freed_memory
+from datagen.pipeline.heap import keep_freed_memory
 from datagen.timing import one_core
 
 BENCHES = ("objects", "analyze", "validate", "scenes", "loader", "detect", "train", "gsr")
